@@ -1,0 +1,31 @@
+"""torch_constraints: learning task constraints in the operational space formulation.
+
+Implements Lin, Ray & Howard, "Learning Task Constraints in Operational Space Formulation"
+(ICRA 2017): from observations ``u = A(x)^+ b(x) + N(x) pi(x)`` learn the null-space component
+(eq. 6), the constraint matrix ``A(x)`` row by row (Alg. 1/2) and its rank (eq. 10).
+"""
+
+from . import metrics, objectives
+from .api import FORMAT_VERSION, LearnedConstraints, learn_constraints, load
+from .basis import RBFBasis
+from .metrics import nnce, npoe, nppe
+from .spherical import angles_to_unit, unit_to_angles
+from .trainer import Trainer
+
+__all__ = [
+    "FORMAT_VERSION",
+    "LearnedConstraints",
+    "RBFBasis",
+    "Trainer",
+    "angles_to_unit",
+    "learn_constraints",
+    "load",
+    "metrics",
+    "nnce",
+    "npoe",
+    "nppe",
+    "objectives",
+    "unit_to_angles",
+]
+
+__version__ = "0.1.0"

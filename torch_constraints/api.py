@@ -1,0 +1,472 @@
+"""Public API: :func:`learn_constraints`, :class:`LearnedConstraints`, :func:`load`."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .basis import CENTRES, RBFBasis
+from .models import OBJECTIVES, ConstraintModel, NullSpaceComponent
+from .solvers import SOLVERS
+from .trainer import Trainer, TrainInfo
+
+__all__ = ["learn_constraints", "LearnedConstraints", "load", "FORMAT_VERSION"]
+
+FORMAT_VERSION = 1
+_FORMAT_NAME = "torch_constraints.LearnedConstraints"
+ROW_MODELS = ("auto", "constant", "rbf")
+
+
+# ---------------------------------------------------------------------------- input checks
+def _as_tensor(name: str, value: Any, dtype: torch.dtype, device) -> Tensor:
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "biuf":
+            raise TypeError(f"{name} must hold real numbers, got a numpy array of dtype {value.dtype}")
+        value = torch.from_numpy(np.ascontiguousarray(value))
+    elif not isinstance(value, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor or numpy.ndarray, got {type(value).__name__}")
+    if value.is_complex():
+        raise TypeError(f"{name} must be real, got dtype {value.dtype}")
+    return value.detach().to(device=device, dtype=dtype).contiguous()
+
+
+def _check_finite(name: str, T: Tensor) -> None:
+    bad = ~torch.isfinite(T).all(-1)
+    if bool(bad.any()):
+        raise ValueError(f"{name} has {int(bad.sum())} row(s) with NaN or Inf values")
+
+
+def _check_choice(name: str, value: Any, choices: tuple) -> None:
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+
+
+def _check_basis(name: str, value: Any, n: int) -> None:
+    if value == "auto":
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive int or 'auto', got {value!r}")
+    if value > n:
+        raise ValueError(f"{name}={value} basis functions but only {n} data points: give more points or fewer basis functions")
+
+
+def _wrap_features(features: Callable | None, batched: bool) -> Callable | None:
+    """Internal ``Phi``: ``X (B, N, P) -> (B, N, R, Q)`` from the user's per-point map
+    ``X (N, P) -> (N, R, Q)`` (applied to all points of all problems at once)."""
+    if features is None:
+        return None
+    if not callable(features):
+        raise TypeError(f"features must be callable X (N, P) -> Phi (N, R, Q), got {type(features).__name__}")
+
+    def phi(Xb: Tensor) -> Tensor:
+        B, N, P = Xb.shape
+        out = features(Xb.reshape(B * N, P))
+        if not isinstance(out, Tensor) or out.ndim != 3 or out.shape[0] != B * N:
+            shape = tuple(out.shape) if isinstance(out, Tensor) else type(out).__name__
+            raise ValueError(f"features must map X (N, P) to Phi (N, R, Q); got {shape} for N={B * N}")
+        return out.to(Xb.dtype).reshape(B, N, *out.shape[1:])
+
+    return phi
+
+
+# ---------------------------------------------------------------------------- the model
+class LearnedConstraints:
+    """A learnt task-space constraint: ``u_ns`` (step 1), the rows of ``A`` and the projection.
+
+    For one problem (2-D input) predictions take ``X (N, P)`` and return ``(N, ...)``; for a
+    batch of ``B`` independent problems (3-D input) they take ``X (B, N, P)`` and return
+    ``(B, N, ...)``, rows zero-padded to the largest rank. ``model[b]`` is problem ``b`` alone.
+
+    Attributes:
+        rank: the learnt rank ``S`` (one problem).
+        ranks: ``(B,)`` ranks.
+        eq10: eq. (10) on the training data after ``0, 1, ...`` rows, ``(S_max + 1,)`` or
+            ``(B, S_max + 1)`` (normalised units; ``nan`` past the last row tried).
+    """
+
+    def __init__(
+        self,
+        ns: NullSpaceComponent | None,
+        cm: ConstraintModel,
+        batched: bool,
+        config: dict,
+        eq10: Tensor,
+        ns_cost: Tensor,
+        features: Callable | None = None,
+    ):
+        self._ns, self._cm, self.batched, self.config = ns, cm, batched, config
+        self._eq10, self._ns_cost, self._user_features = eq10, ns_cost, features
+
+    # -- shapes and ranks
+    @property
+    def batch_size(self) -> int:
+        return int(self._cm.active.shape[0])
+
+    @property
+    def ranks(self) -> Tensor:
+        return self._cm.ranks.clone()
+
+    @property
+    def rank(self) -> int:
+        if self.batched:
+            raise AttributeError("a batched model has one rank per problem: use .ranks")
+        return int(self._cm.ranks[0])
+
+    @property
+    def eq10(self) -> Tensor:
+        return self._eq10 if self.batched else self._eq10[0]
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._cm.basis.centres.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self._cm.basis.centres.device
+
+    def __len__(self) -> int:
+        return self.batch_size
+
+    def __repr__(self) -> str:
+        r = self.ranks.tolist()
+        head = f"rank={r[0]}" if not self.batched else f"batch={self.batch_size}, ranks={r}"
+        return f"LearnedConstraints({head}, algorithm={'1' if self._cm.features else '2'})"
+
+    # -- predictions
+    def _X(self, X: Any) -> Tensor:
+        X = _as_tensor("X", X, self.dtype, self.device)
+        want = 3 if self.batched else 2
+        if X.ndim != want:
+            shape = "(B, N, P)" if self.batched else "(N, P)"
+            raise ValueError(f"X must have shape {shape}, got {tuple(X.shape)}")
+        P = self._cm.basis.centres.shape[-1]
+        if X.shape[-1] != P:
+            raise ValueError(f"X has {X.shape[-1]} columns but the model was trained on P={P}")
+        if self.batched and X.shape[0] != self.batch_size:
+            raise ValueError(f"X has {X.shape[0]} problems but the model has B={self.batch_size}")
+        _check_finite("X", X)
+        return X if self.batched else X[None]
+
+    def _out(self, T: Tensor) -> Tensor:
+        return T if self.batched else T[0]
+
+    @torch.no_grad()
+    def constraint(self, X: Any) -> Tensor:
+        """``A~(x)``: ``(N, S, Q)`` (or ``(B, N, S_max, Q)``) — the rows (Alg. 2) or
+        ``Lam Phi`` (Alg. 1)."""
+        A = self._cm.constraint(self._X(X))
+        return self._out(A if self.batched else A[:, :, : self.rank])
+
+    @torch.no_grad()
+    def selection(self, X: Any) -> Tensor:
+        """``Lam(x)`` ``(N, S, R)`` of an Alg. 1 model (candidate-row weights)."""
+        if self._cm.features is None:
+            raise AttributeError("selection() is defined for models learnt with features (Alg. 1)")
+        L = self._cm.selection(self._X(X))
+        return self._out(L if self.batched else L[:, :, : self.rank])
+
+    @torch.no_grad()
+    def projection(self, X: Any) -> Tensor:
+        """Eq. (3): ``N~(x) = I - A~^+ A~``, ``(N, Q, Q)`` (or ``(B, N, Q, Q)``)."""
+        return self._out(self._cm.projection(self._X(X)))
+
+    @torch.no_grad()
+    def null_space_component(self, X: Any) -> Tensor:
+        """``u~_ns(x) = W^T beta(x)`` (step 1, eq. 6), ``(N, Q)`` (or ``(B, N, Q)``)."""
+        if self._ns is None:
+            raise RuntimeError(
+                "this model was given a precomputed null_space_component: it has no u_ns model"
+            )
+        return self._out(self._ns(self._X(X)))
+
+    # -- indexing
+    def __getitem__(self, b: int) -> LearnedConstraints:
+        if not isinstance(b, (int, np.integer)):
+            raise TypeError(f"index must be an int, got {type(b).__name__}")
+        if not -self.batch_size <= b < self.batch_size:
+            raise IndexError(f"problem {b} out of range for B={self.batch_size}")
+        b = int(b) % self.batch_size
+        sl = slice(b, b + 1)
+        ns = None
+        if self._ns is not None:
+            ns = NullSpaceComponent(
+                _basis_slice(self._ns.basis, sl), self._ns.weight.detach()[sl].clone(), self._ns.scale[sl].clone()
+            )
+        r = int(self._cm.ranks[b])
+        cm = ConstraintModel(
+            _basis_slice(self._cm.basis, sl),
+            [w.detach()[sl].clone() for w in list(self._cm.weights)[:r]],
+            self._cm.active[sl, :r].clone(),
+            self._cm.row_dim,
+            self._cm.features,
+        )
+        return LearnedConstraints(
+            ns, cm, False, dict(self.config), self._eq10[sl].clone(), self._ns_cost[sl].clone(), self._user_features
+        )
+
+    # -- files
+    def state(self) -> dict:
+        """Everything needed to rebuild the model, as tensors and JSON-able values."""
+        ns = None
+        if self._ns is not None:
+            ns = {
+                "centres": self._ns.basis.centres,
+                "width": self._ns.basis.width,
+                "weight": self._ns.weight.detach(),
+                "scale": self._ns.scale,
+            }
+        return {
+            "format": _FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "config": json.dumps(self.config),
+            "batched": self.batched,
+            "has_features": self._cm.features is not None,
+            "ns": ns,
+            "cm": {
+                "centres": self._cm.basis.centres,
+                "width": self._cm.basis.width,
+                "weights": [w.detach() for w in self._cm.weights],
+                "active": self._cm.active,
+                "row_dim": self._cm.row_dim,
+            },
+            "eq10": self._eq10,
+            "ns_cost": self._ns_cost,
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the model to ``path`` atomically (a temporary file, then a rename: an
+        interrupted save leaves an earlier file intact). Features (Alg. 1) are code and are not
+        stored: pass them again to :func:`load`."""
+        path = Path(path)
+        state = _to_cpu(self.state())
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                torch.save(state, f)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    def to(self, device=None, dtype: torch.dtype | None = None) -> LearnedConstraints:
+        """Move the model (in place) and return it."""
+        for m in (self._ns, self._cm):
+            if m is not None:
+                m.to(device=device, dtype=dtype)
+        return self
+
+
+def _basis_slice(basis: RBFBasis, sl: slice) -> RBFBasis:
+    return RBFBasis(basis.centres[sl].clone(), basis.width[sl].clone())
+
+
+def _to_cpu(obj):
+    if isinstance(obj, Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_to_cpu(v) for v in obj]
+    return obj
+
+
+def load(path: str | os.PathLike, map_location=None, features: Callable | None = None) -> LearnedConstraints:
+    """Load a model written by :meth:`LearnedConstraints.save`.
+
+    Loading never runs code from the file (``torch.load(weights_only=True)``). A truncated,
+    corrupted or foreign file raises ``ValueError``. Models learnt with ``features`` (Alg. 1)
+    need the same ``features`` callable again.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no model file at {path}")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # pickle/zip errors of many kinds: one clear message
+        raise ValueError(f"{path} is not a readable torch_constraints model file ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or state.get("format") != _FORMAT_NAME:
+        raise ValueError(f"{path} is not a torch_constraints model file")
+    if state.get("version") != FORMAT_VERSION:
+        raise ValueError(f"{path} has format version {state.get('version')}; this library reads version {FORMAT_VERSION}")
+    try:
+        config = json.loads(state["config"])
+        batched = bool(state["batched"])
+        c = state["cm"]
+        if state["has_features"] and features is None:
+            raise ValueError(f"{path} holds an Alg. 1 model: pass its features= to load()")
+        feats = _wrap_features(features, batched) if state["has_features"] else None
+        cm = ConstraintModel(RBFBasis(c["centres"], c["width"]), list(c["weights"]), c["active"], int(c["row_dim"]), feats)
+        ns = None
+        if state["ns"] is not None:
+            n = state["ns"]
+            ns = NullSpaceComponent(RBFBasis(n["centres"], n["width"]), n["weight"], n["scale"])
+        return LearnedConstraints(ns, cm, batched, config, state["eq10"], state["ns_cost"], features)
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{path} is an incomplete torch_constraints model file (missing {e})") from None
+
+
+# ---------------------------------------------------------------------------- learning
+def learn_constraints(
+    X: Any,
+    U: Any,
+    *,
+    ns_basis: int | str = 16,
+    constraint_basis: int | str = 16,
+    centres: str = "auto",
+    max_rank: int | None = None,
+    null_space_component: Any = None,
+    features: Callable | None = None,
+    objective: str = "eq10",
+    row_model: str = "auto",
+    solver: str = "lm",
+    seed: int = 0,
+    dtype: torch.dtype = torch.float64,
+    device: str | torch.device | None = None,
+    log_dir: str | os.PathLike | None = None,
+    progress: bool = False,
+    **trainer_options,
+) -> LearnedConstraints:
+    """Learn the task-space constraint ``A(x)`` from observations ``u = A^+ b + N pi``.
+
+    Step 1 learns ``u~_ns = W^T beta(x)`` by eq. (6); step 2 learns rows of ``A~`` one at a
+    time — unit vectors from spherical angles (eq. 13) modelled by RBFs, fitted by eq. (10)
+    (or (8)) — Algorithm 2; or, with ``features`` ``Phi(x)`` of candidate rows, the selection
+    ``Lam`` of ``A = Lam Phi`` by eq. (10) (or (12)) — Algorithm 1; step 3 keeps a row only while
+    eq. (10) falls (§III-C).
+
+    Args:
+        X: states ``(N, P)``, or ``(B, N, P)`` for ``B`` independent problems.
+        U: actions ``(N, Q)`` (or ``(B, N, Q)``).
+        ns_basis: RBFs of ``u~_ns`` (paper: 16 for the toy), or ``"auto"`` (held-out eq. 6).
+        constraint_basis: RBFs of the row angles; ``1`` gives state-independent rows.
+        centres: ``"auto"`` (grid for ``P <= 2``, else k-means), ``"grid"`` or ``"kmeans"``.
+        max_rank: most rows (default ``Q``).
+        null_space_component: a precomputed ``u~_ns`` ``(N, Q)``; step 1 is skipped.
+        features: ``Phi``: a callable mapping ``X (N, P)`` to candidate rows ``(N, R, Q)``.
+        objective: ``"eq10"`` or ``"eq8"`` (``"eq12"`` with features) for fitting rows.
+        row_model: ``"auto"`` (constant or state-dependent row per held-out eq. 10),
+            ``"constant"`` or ``"rbf"``.
+        solver: ``"lm"`` or ``"lbfgs"``.
+        seed: seeds every random choice; the same seed gives the same model.
+        dtype, device: of the computation (inputs are converted).
+        log_dir: write tensorboard logs there.
+        progress: show progress bars.
+        **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options.
+
+    Returns:
+        a :class:`LearnedConstraints`.
+
+    Example:
+        >>> import torch_constraints as tc
+        >>> from torch_constraints.systems import toy
+        >>> d = toy.generate("linear", 150, seed=1)[0]
+        >>> model = tc.learn_constraints(d.X, d.U)
+        >>> model.rank
+        1
+    """
+    if dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
+    X = _as_tensor("X", X, dtype, device)
+    U = _as_tensor("U", U, dtype, device)
+    if X.ndim not in (2, 3):
+        raise ValueError(f"X must have shape (N, P) or (B, N, P), got {tuple(X.shape)}")
+    if U.ndim != X.ndim:
+        raise ValueError(f"U must have the same number of dimensions as X ({X.ndim}), got shape {tuple(U.shape)}")
+    batched = X.ndim == 3
+    if not batched:
+        X, U = X[None], U[None]
+    if U.shape[0] != X.shape[0]:
+        raise ValueError(f"U has {U.shape[0]} problems but X has {X.shape[0]}")
+    if U.shape[1] != X.shape[1]:
+        raise ValueError(f"U has {U.shape[1]} rows but X has {X.shape[1]}")
+    B, N, P = X.shape
+    Q = U.shape[-1]
+    if B == 0 or N == 0 or P == 0 or Q == 0:
+        raise ValueError(f"X and U must be non-empty, got X {tuple(X.shape)} and U {tuple(U.shape)}")
+    _check_finite("X", X)
+    _check_finite("U", U)
+    zero = U.square().sum((-1, -2)) == 0
+    if bool(zero.any()):
+        raise ValueError("U is all zero" + (f" for problem(s) {zero.nonzero().flatten().tolist()}" if batched else ""))
+    _check_basis("ns_basis", ns_basis, N)
+    _check_basis("constraint_basis", constraint_basis, N)
+    _check_choice("centres", centres, CENTRES)
+    _check_choice("objective", objective, OBJECTIVES)
+    _check_choice("row_model", row_model, ROW_MODELS)
+    _check_choice("solver", solver, SOLVERS)
+    if max_rank is not None and (isinstance(max_rank, bool) or not isinstance(max_rank, (int, np.integer)) or max_rank < 0):
+        raise ValueError(f"max_rank must be a non-negative int or None, got {max_rank!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+    U_ns = None
+    if null_space_component is not None:
+        U_ns = _as_tensor("null_space_component", null_space_component, dtype, device)
+        if not batched:
+            U_ns = U_ns[None]
+        if U_ns.shape != U.shape:
+            raise ValueError(f"null_space_component must have the shape of U {tuple(U.shape)}, got {tuple(U_ns.shape)}")
+        _check_finite("null_space_component", U_ns)
+    phi = _wrap_features(features, batched)
+    if phi is not None:
+        Phi = phi(X[:, :1])
+        if Phi.shape[-1] != Q:
+            raise ValueError(f"features must give candidate rows with Q={Q} columns, got {tuple(Phi.shape[2:])}")
+
+    writer = None
+    if log_dir is not None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(log_dir=str(log_dir))
+    trainer = Trainer(
+        ns_basis=ns_basis,
+        constraint_basis=constraint_basis,
+        centres=centres,
+        max_rank=max_rank,
+        objective=objective,
+        row_model=row_model,
+        solver=solver,
+        seed=int(seed),
+        progress=progress,
+        writer=writer,
+        **trainer_options,
+    )
+    ns, cm, _, info = trainer.fit(X, U, phi, U_ns)
+    config = {
+        "ns_basis": info.ns_basis,
+        "constraint_basis": info.constraint_basis,
+        "centres": centres,
+        "objective": objective,
+        "row_model": row_model,
+        "solver": solver,
+        "seed": int(seed),
+        "dtype": str(dtype).replace("torch.", ""),
+        "state_dim": P,
+        "action_dim": Q,
+    }
+    if writer is not None:
+        _log_info(writer, info)
+        writer.close()
+    return LearnedConstraints(ns, cm, batched, config, info.eq10, info.ns_cost, features)
+
+
+def _log_info(writer, info: TrainInfo) -> None:
+    for tag, hist in info.log:
+        for i, v in enumerate(hist):
+            writer.add_scalar(tag, float(v.mean()), i)
+    for s in range(info.eq10.shape[1]):
+        v = info.eq10[:, s]
+        if bool(torch.isfinite(v).all()):
+            writer.add_scalar("rank/eq10", float(v.mean()), s)
+

@@ -1,0 +1,165 @@
+"""Normalised Gaussian radial basis functions (paper §III-D.1, §IV).
+
+The paper models every state-dependent quantity as ``W^T beta(x)`` with
+
+.. math::
+    \\beta_m(x) = \\frac{K(x - c_m)}{\\sum_{i=1}^M K(x - c_i)}, \\qquad
+    K(d) = \\exp\\left(-\\frac{\\lVert d \\rVert^2}{2\\sigma^2}\\right),
+
+centres ``c_m`` on a grid (the toy example, §IV-A) or by k-means (the arm and the hand,
+§IV-B/C), and the width ``sigma`` "according to the distance between the centres".
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["RBFBasis", "grid_centres", "kmeans_centres"]
+
+CENTRES = ("auto", "grid", "kmeans")
+
+
+def grid_centres(X: Tensor, M: int) -> Tensor:
+    """Centres on a regular grid over the data's bounding box.
+
+    Args:
+        X: states ``(B, N, P)``.
+        M: number of centres; must be ``k**P`` for an integer ``k``.
+
+    Returns:
+        centres ``(B, M, P)``.
+    """
+    P = X.shape[-1]
+    k = round(M ** (1.0 / P))
+    if k**P != M:
+        raise ValueError(f"centres='grid' needs M = k**P basis functions; got M={M} for P={P}")
+    lo, hi = X.amin(dim=-2), X.amax(dim=-2)  # (B, P)
+    # A degenerate axis (constant coordinate) still gets distinct, harmless centres.
+    span = torch.where(hi - lo > 0, hi - lo, torch.ones_like(hi))
+    t = torch.linspace(0.0, 1.0, k, dtype=X.dtype, device=X.device) if k > 1 else X.new_full((1,), 0.5)
+    unit = torch.cartesian_prod(*([t] * P)).reshape(M, P)  # (M, P) in [0, 1]^P
+    return lo[:, None, :] + span[:, None, :] * unit
+
+
+def kmeans_centres(X: Tensor, M: int, seed: int = 0, iters: int = 50) -> Tensor:
+    """Batched k-means (k-means++ seeding, Lloyd iterations, bounded).
+
+    Args:
+        X: states ``(B, N, P)``.
+        M: number of centres.
+        seed: seed of the k-means++ draws (results are deterministic for a seed).
+        iters: maximum number of Lloyd iterations.
+
+    Returns:
+        centres ``(B, M, P)``.
+    """
+    B, N, P = X.shape
+    gen = torch.Generator(device="cpu").manual_seed(seed)
+    idx = torch.randint(N, (B,), generator=gen)
+    C = X[torch.arange(B), idx][:, None, :]  # (B, 1, P)
+    d2 = ((X - C) ** 2).sum(-1)  # (B, N)
+    for _ in range(1, M):
+        w = d2.clamp_min(0).double().cpu()
+        w = torch.where(w.sum(-1, keepdim=True) > 0, w, torch.ones_like(w))
+        nxt = torch.multinomial(w, 1, generator=gen).squeeze(-1).to(X.device)
+        c = X[torch.arange(B, device=X.device), nxt][:, None, :]
+        C = torch.cat([C, c], dim=1)
+        d2 = torch.minimum(d2, ((X - c) ** 2).sum(-1))
+    for _ in range(iters):
+        lab = torch.cdist(X, C).argmin(-1)  # (B, N)
+        onehot = torch.nn.functional.one_hot(lab, M).to(X.dtype)  # (B, N, M)
+        cnt = onehot.sum(1)  # (B, M)
+        newC = torch.einsum("bnm,bnp->bmp", onehot, X) / cnt.clamp_min(1)[..., None]
+        newC = torch.where(cnt[..., None] > 0, newC, C)  # empty clusters keep their centre
+        if torch.allclose(newC, C, rtol=0, atol=1e-12 * (1 + C.abs().max().item())):
+            C = newC
+            break
+        C = newC
+    return C
+
+
+def mean_centre_distance(C: Tensor) -> Tensor:
+    """Mean distance between distinct centres, ``(B, M, P) -> (B,)``."""
+    M = C.shape[-2]
+    if M < 2:
+        return C.new_ones(C.shape[0])
+    D = torch.cdist(C, C)
+    return D.sum((-1, -2)) / (M * (M - 1))
+
+
+class RBFBasis(nn.Module):
+    """Normalised Gaussian RBF features ``beta(x)`` for ``B`` independent problems.
+
+    Centres ``(B, M, P)`` and widths ``(B,)`` are buffers, so ``.to()`` and ``state_dict()``
+    carry them. ``M = 1`` gives the constant feature ``beta(x) = 1`` (a state-independent model).
+
+    Args:
+        centres: ``(B, M, P)`` tensor of centres.
+        width: ``(B,)`` kernel widths ``sigma``.
+
+    Example:
+        >>> X = torch.rand(1, 100, 2, dtype=torch.float64)
+        >>> basis = RBFBasis.fit(X, 16, centres="grid")
+        >>> basis(X).sum(-1).allclose(torch.ones(1, 100, dtype=torch.float64))
+        True
+    """
+
+    centres: Tensor
+    width: Tensor
+
+    def __init__(self, centres: Tensor, width: Tensor):
+        super().__init__()
+        self.register_buffer("centres", centres)
+        self.register_buffer("width", width)
+
+    @property
+    def num_basis(self) -> int:
+        return self.centres.shape[-2]
+
+    @classmethod
+    def fit(
+        cls,
+        X: Tensor,
+        M: int,
+        centres: str = "auto",
+        seed: int = 0,
+        width_scale: float = 1.0,
+    ) -> RBFBasis:
+        """Place ``M`` centres on the data ``X (B, N, P)`` and set the width.
+
+        ``centres="auto"`` takes a grid when ``P <= 2`` and ``M`` is a perfect power, k-means
+        otherwise. The width is ``width_scale`` times the mean distance between centres (§IV).
+        """
+        if centres not in CENTRES:
+            raise ValueError(f"centres must be one of {CENTRES}, got {centres!r}")
+        P = X.shape[-1]
+        if M == 1:
+            C = X.mean(-2, keepdim=True)
+            return cls(C, X.new_ones(X.shape[0]))
+        is_power = round(M ** (1.0 / P)) ** P == M
+        kind = centres
+        if kind == "auto":
+            kind = "grid" if (P <= 2 and is_power) else "kmeans"
+        C = grid_centres(X, M) if kind == "grid" else kmeans_centres(X, M, seed=seed)
+        width = mean_centre_distance(C) * width_scale
+        width = torch.where(width > 0, width, torch.ones_like(width))
+        return cls(C, width)
+
+    def forward(self, X: Tensor) -> Tensor:
+        """Features ``(B, N, M)`` of states ``X (B, N, P)``; rows sum to one."""
+        if self.num_basis == 1:
+            return X.new_ones(*X.shape[:-1], 1)
+        d2 = torch.cdist(X, self.centres).square()  # (B, N, M)
+        # Softmax = normalised Gaussians, without underflow far from every centre.
+        return torch.softmax(-d2 / (2 * self.width[:, None, None] ** 2), dim=-1)
+
+    def extra_repr(self) -> str:
+        B, M, P = self.centres.shape
+        return f"batch={B}, num_basis={M}, state_dim={P}"
+
+
+def perfect_powers(P: int, sizes: tuple[int, ...]) -> tuple[int, ...]:
+    """The subset of candidate basis sizes usable on a grid in ``P`` dimensions."""
+    return tuple(m for m in sizes if round(m ** (1.0 / P)) ** P == m) or sizes
+

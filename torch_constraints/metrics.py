@@ -1,0 +1,41 @@
+"""Error measures of §III-E: NPPE (eq. 14), NPOE (eq. 15), NNCE (eq. 16).
+
+All are normalised by ``N sigma_u^2`` where ``sigma_u^2`` is the *total* variance of the observed
+actions ``U`` on the evaluated set: ``mean_n ||u_n - mean(u)||^2`` (the sum over dimensions of
+the per-dimension population variances). Shapes: ``(..., N, Q)`` vectors and ``(..., N, Q, Q)``
+projections; leading batch dimensions are kept.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = ["total_variance", "nppe", "npoe", "nnce"]
+
+
+def _mv(M: Tensor, v: Tensor) -> Tensor:
+    return torch.einsum("...ij,...j->...i", M, v)
+
+
+def total_variance(U: Tensor) -> Tensor:
+    """``sigma_u^2 = mean_n ||u_n - mean(u)||^2`` of ``U (..., N, Q)``."""
+    return (U - U.mean(-2, keepdim=True)).square().sum(-1).mean(-1)
+
+
+def nppe(N_true: Tensor, N_learnt: Tensor, pi: Tensor, U: Tensor) -> Tensor:
+    """Eq. (14): ``1/(N sigma_u^2) sum_n ||N_n pi_n - N~_n pi_n||^2``."""
+    err = _mv(N_true, pi) - _mv(N_learnt, pi)
+    return err.square().sum(-1).mean(-1) / total_variance(U)
+
+
+def npoe(N_learnt: Tensor, U_ns: Tensor, U_ts: Tensor, U: Tensor) -> Tensor:
+    """Eq. (15): ``1/(N sigma_u^2) sum_n ||u_ns - N~ u_ns||^2 + ||N~ u_ts||^2`` with the *true*
+    components ``U_ns``, ``U_ts``; zero only if ``N~`` satisfies eq. (10) exactly."""
+    e = (U_ns - _mv(N_learnt, U_ns)).square().sum(-1) + _mv(N_learnt, U_ts).square().sum(-1)
+    return e.mean(-1) / total_variance(U)
+
+
+def nnce(U_ns_true: Tensor, U_ns_learnt: Tensor, U: Tensor) -> Tensor:
+    """Eq. (16): ``1/(N sigma_u^2) sum_n ||u_ns_n - u~_ns_n||^2``."""
+    return (U_ns_true - U_ns_learnt).square().sum(-1).mean(-1) / total_variance(U)

@@ -1,0 +1,183 @@
+"""The learnt models: the null-space component (§III-A) and the constraint rows (Alg. 1/2).
+
+Both are ``nn.Module``s for ``B`` independent problems (batch dimension first). Their
+per-point residuals (:class:`NullSpaceResidual`, :class:`RowResidual`) are what the solvers in
+:mod:`torch_constraints.solvers` minimise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import Tensor, nn
+
+from .basis import RBFBasis
+from .objectives import eq6_residual, row_space_projector
+from .spherical import angles_to_unit, complement_unit
+
+__all__ = [
+    "NullSpaceComponent",
+    "ConstraintModel",
+    "NullSpaceResidual",
+    "RowResidual",
+    "OBJECTIVES",
+]
+
+OBJECTIVES = ("eq10", "eq8", "eq12")
+
+
+class NullSpaceComponent(nn.Module):
+    """``u_ns(x) = W^T beta(x)`` (§III-A), fitted by eq. (6).
+
+    Args:
+        basis: the RBF features.
+        weight: ``(B, M, Q)`` weights, in units of ``U / scale``.
+        scale: ``(B,)`` the scale of ``U`` the weights were fitted in (the library normalises
+            ``U`` to unit RMS so that tolerances are scale-free).
+    """
+
+    scale: Tensor
+
+    def __init__(self, basis: RBFBasis, weight: Tensor, scale: Tensor):
+        super().__init__()
+        self.basis = basis
+        self.weight = nn.Parameter(weight)
+        self.register_buffer("scale", scale)
+
+    def forward(self, X: Tensor) -> Tensor:
+        """``u_ns (B, N, Q)`` at ``X (B, N, P)``."""
+        return (self.basis(X) @ self.weight) * self.scale[:, None, None]
+
+
+class NullSpaceResidual:
+    """Eq. (6) per point, ``r_n = (u_ns.u - ||u_ns||^2)/||u_ns||`` for targets ``U (B, N, Q)``."""
+
+    def __init__(self, U: Tensor, eps: float = 1e-9):
+        self.U, self.eps = U, eps
+
+    def __call__(self, z: Tensor, sl: slice) -> Tensor:
+        return eq6_residual(z, self.U[:, sl], self.eps)[..., None]
+
+    def subset(self, idx: Tensor) -> NullSpaceResidual:
+        return NullSpaceResidual(self.U[idx], self.eps)
+
+
+class RowResidual:
+    """Per-point residual for one new constraint row given the earlier ones.
+
+    The row is ``lambda_n = unit(P_perp,n a(theta_n))``: the eq. (13) vector of the angles
+    ``theta_n``, projected onto the orthogonal complement of the earlier rows ``prev (B, N,
+    s-1, R)`` — orthonormal by construction. The constraint is ``A = Lam`` (Alg. 2) or
+    ``A = Lam Phi`` (Alg. 1, ``Phi (B, N, R, Q)``) and ``P = A^+ A``. Residuals:
+
+    * ``"eq8"`` / ``"eq12"``: ``P u_ns`` — eq. (8) (eq. (12) when ``Phi`` is given);
+    * ``"eq10"``: ``[P u_ns, (I - P) u_ts]`` — eq. (10).
+    """
+
+    def __init__(
+        self,
+        prev: Tensor,
+        U_ns: Tensor,
+        U_ts: Tensor,
+        Phi: Tensor | None = None,
+        objective: str = "eq10",
+    ):
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+        self.prev, self.U_ns, self.U_ts, self.Phi, self.objective = prev, U_ns, U_ts, Phi, objective
+
+    def rows(self, z: Tensor, sl: slice) -> Tensor:
+        """All rows ``(B, n, s, R)`` at the points ``sl`` for angles ``z (B, n, R-1)``."""
+        prev = self.prev[:, sl]
+        lam = complement_unit(angles_to_unit(z), prev)
+        return torch.cat([prev, lam[..., None, :]], dim=-2)
+
+    def __call__(self, z: Tensor, sl: slice) -> Tensor:
+        Lam = self.rows(z, sl)
+        ns, ts = self.U_ns[:, sl], self.U_ts[:, sl]
+        if self.Phi is None:
+            # Orthonormal rows: A^+ A v = Lam^T Lam v.
+            Pns = torch.einsum("bnsq,bns->bnq", Lam, torch.einsum("bnsq,bnq->bns", Lam, ns))
+            Pts = torch.einsum("bnsq,bns->bnq", Lam, torch.einsum("bnsq,bnq->bns", Lam, ts))
+        else:
+            P = row_space_projector(Lam @ self.Phi[:, sl])
+            Pns = torch.einsum("bnij,bnj->bni", P, ns)
+            Pts = torch.einsum("bnij,bnj->bni", P, ts)
+        if self.objective == "eq10":
+            return torch.cat([Pns, ts - Pts], dim=-1)
+        return Pns
+
+    def subset(self, idx: Tensor) -> RowResidual:
+        return RowResidual(
+            self.prev[idx],
+            self.U_ns[idx],
+            self.U_ts[idx],
+            None if self.Phi is None else self.Phi[idx],
+            self.objective,
+        )
+
+
+class ConstraintModel(nn.Module):
+    """The learnt constraint ``A(x)`` of ``B`` problems: up to ``S_max`` orthonormal rows.
+
+    Row ``s`` has angles ``theta_s(x) = W_s^T beta(x)`` (eq. 13) and lives in the orthogonal
+    complement of rows ``1..s-1`` at each ``x`` (Alg. 2, or Alg. 1 in the space of candidate
+    rows when ``features`` gives ``Phi(x) (B, N, R, Q)``). A row whose weights are equal across
+    basis functions is state-independent (the basis sums to one). ``active (B, S_max)`` says
+    which rows each problem kept; its row sums are the ranks.
+
+    Args:
+        basis: RBF features shared by all rows.
+        weights: ``S_max`` tensors ``(B, M, R-1)``.
+        active: ``(B, S_max)`` booleans, a prefix of ``True`` per problem.
+        row_dim: ``R`` (``Q`` for Alg. 2).
+        features: ``Phi``, a callable ``X (B, N, P) -> (B, N, R, Q)``; ``None`` for Alg. 2.
+    """
+
+    active: Tensor
+
+    def __init__(
+        self,
+        basis: RBFBasis,
+        weights: list[Tensor],
+        active: Tensor,
+        row_dim: int,
+        features: Callable[[Tensor], Tensor] | None = None,
+    ):
+        super().__init__()
+        self.basis = basis
+        self.weights = nn.ParameterList([nn.Parameter(w) for w in weights])
+        self.register_buffer("active", active)
+        self.row_dim = row_dim
+        self.features = features
+
+    @property
+    def ranks(self) -> Tensor:
+        return self.active.sum(-1)
+
+    def selection(self, X: Tensor) -> Tensor:
+        """The rows ``(B, N, S_max, R)`` (zero where a problem's rank is below ``S_max``)."""
+        B, N = X.shape[:2]
+        beta = self.basis(X) if len(self.weights) else None
+        rows = X.new_zeros(B, N, 0, self.row_dim)
+        for W in self.weights:
+            lam = complement_unit(angles_to_unit(beta @ W), rows)
+            rows = torch.cat([rows, lam[..., None, :]], dim=-2)
+        return rows * self.active[:, None, :, None].to(rows.dtype)
+
+    def constraint(self, X: Tensor) -> Tensor:
+        """``A (B, N, S_max, Q)``: the rows (Alg. 2) or ``Lam Phi`` (Alg. 1), zero-padded."""
+        Lam = self.selection(X)
+        if self.features is None:
+            return Lam
+        return Lam @ self.features(X)
+
+    def projection(self, X: Tensor) -> Tensor:
+        """Eq. (3): ``N = I - A^+ A``, ``(B, N, Q, Q)``."""
+        A = self.constraint(X)
+        Q = A.shape[-1]
+        eye = torch.eye(Q, dtype=A.dtype, device=A.device)
+        if self.features is None:
+            return eye - A.transpose(-1, -2) @ A
+        return eye - row_space_projector(A)

@@ -1,0 +1,87 @@
+"""The paper's objective functions as pure batched functions.
+
+Shapes: ``U, U_ns, U_ts (..., N, Q)``; projections ``N (..., N, Q, Q)``; constraint matrices
+``A (..., N, S, Q)``. Every objective is summed over the ``N`` points and keeps leading
+batch dimensions.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "eq6",
+    "eq6_residual",
+    "eq8",
+    "eq9",
+    "eq10",
+    "eq12",
+    "row_space_projector",
+    "null_space_projector",
+]
+
+
+def _mv(M: Tensor, v: Tensor) -> Tensor:
+    return torch.einsum("...ij,...j->...i", M, v)
+
+
+def eq6_residual(U_ns: Tensor, U: Tensor, eps: float = 1e-9) -> Tensor:
+    """Per-point residual of eq. (6), ``(..., N)``.
+
+    With ``P = u_ns u_ns^T / ||u_ns||^2``, ``||P u - u_ns|| = |u_ns.u - ||u_ns||^2| / ||u_ns||``.
+    The denominator is ``sqrt(||u_ns||^2 + eps^2)`` so the residual stays finite where
+    ``u_ns -> 0``; ``eps`` is in the units of ``U`` (the library normalises ``U`` first).
+    """
+    sq = U_ns.square().sum(-1)
+    return ((U_ns * U).sum(-1) - sq) / (sq + eps**2).sqrt()
+
+
+def eq6(U_ns: Tensor, U: Tensor, eps: float = 1e-9) -> Tensor:
+    """Eq. (6): ``sum_n ||P_n u_n - u_ns_n||^2``, the null-space component objective."""
+    return eq6_residual(U_ns, U, eps).square().sum(-1)
+
+
+def row_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:
+    """``A^+ A (..., Q, Q)`` for ``A (..., S, Q)``, the projector onto the row space of ``A``.
+
+    Uses ``A^T (A A^T + delta I)^{-1} A`` with ``delta = rcond * tr(A A^T)``: the true
+    pseudo-inverse away from singular ``A`` and finite (slightly shrunk) at singularities.
+    """
+    if A.shape[-2] == 0:
+        return A.new_zeros(*A.shape[:-2], A.shape[-1], A.shape[-1])
+    G = A @ A.transpose(-1, -2)
+    tr = G.diagonal(dim1=-2, dim2=-1).sum(-1)
+    eye = torch.eye(G.shape[-1], dtype=A.dtype, device=A.device)
+    delta = rcond * tr.clamp_min(torch.finfo(A.dtype).tiny)
+    G = G + delta[..., None, None] * eye
+    return A.transpose(-1, -2) @ torch.linalg.solve(G, A)
+
+
+def null_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:
+    """Eq. (3): ``N = I - A^+ A``."""
+    Q = A.shape[-1]
+    eye = torch.eye(Q, dtype=A.dtype, device=A.device)
+    return eye - row_space_projector(A, rcond)
+
+
+def eq8(U_ns: Tensor, N: Tensor) -> Tensor:
+    """Eq. (8): ``sum_n ||u_ns_n - N_n u_ns_n||^2``."""
+    return (U_ns - _mv(N, U_ns)).square().sum((-1, -2))
+
+
+def eq9(U_ts: Tensor, N: Tensor) -> Tensor:
+    """Eq. (9): ``sum_n ||N_n u_ts_n||^2``."""
+    return _mv(N, U_ts).square().sum((-1, -2))
+
+
+def eq10(U_ns: Tensor, U_ts: Tensor, N: Tensor) -> Tensor:
+    """Eq. (10), the combined objective: ``eq8 + eq9``. It selects the rank (§III-C)."""
+    return eq8(U_ns, N) + eq9(U_ts, N)
+
+
+def eq12(U_ns: Tensor, Lam: Tensor, Phi: Tensor) -> Tensor:
+    """Eq. (12): ``sum_n u_ns^T (Lam Phi_n)^+ (Lam Phi_n) u_ns`` for a selection
+    ``Lam (..., N, S, R)`` of candidate rows ``Phi (..., N, R, Q)``."""
+    P = row_space_projector(Lam @ Phi)
+    return torch.einsum("...ni,...nij,...nj->...", U_ns, P, U_ns)

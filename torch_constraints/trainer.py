@@ -1,0 +1,345 @@
+"""The learning pipeline: step 1 (eq. 6), the greedy rank loop of Alg. 1/2 ranked by eq. (10).
+
+:class:`Trainer` fits ``B`` independent problems at once; every optimisation (restarts
+included) is one batched solve.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from .basis import RBFBasis
+from .models import ConstraintModel, NullSpaceComponent, NullSpaceResidual, RowResidual
+from .solvers import BasisLeastSquares, solve
+from .spherical import angles_to_unit, complement_unit, unit_to_angles
+
+__all__ = ["Trainer", "TrainInfo"]
+
+# Candidate basis sizes for ``"auto"``: grids for P <= 2, k-means sizes otherwise.
+AUTO_GRID_SIZES = (16, 25, 36, 49, 64)
+AUTO_KMEANS_SIZES = (10, 20, 50, 100)
+# Width factors (times the mean distance between centres) tried by ``ns_width="auto"``.
+NS_WIDTHS = (0.35, 0.5, 0.7, 1.0, 1.4)
+
+
+@dataclass
+class TrainInfo:
+    """What training did. ``eq10 (B, S_max + 1)``: eq. (10) on the training data after
+    ``0..S_max`` rows (normalised units; ``nan`` past the last row tried); ``ns_cost (B,)`` the
+    final eq. (6); ``ns_basis`` / ``constraint_basis`` the sizes used; ``row_kind (B, S_max)``
+    ``0`` constant, ``1`` state-dependent; ``log`` a list of ``(tag, step, values)``."""
+
+    eq10: Tensor
+    ns_cost: Tensor
+    ns_basis: int
+    constraint_basis: int
+    row_kind: Tensor
+    log: list = field(default_factory=list)
+
+
+def _split_masks(B: int, N: int, frac: float, seed: int, like: Tensor) -> tuple[Tensor, Tensor]:
+    """Deterministic train/validation 0-1 weights ``(B, N)`` (same split for every problem)."""
+    g = torch.Generator().manual_seed(seed + 7919)
+    perm = torch.randperm(N, generator=g)
+    n_val = max(1, int(round(frac * N)))
+    val = torch.zeros(N, dtype=like.dtype)
+    val[perm[:n_val]] = 1
+    val = val.to(like.device).expand(B, N)
+    return 1 - val, val
+
+
+class Trainer:
+    """Learns ``u_ns`` by eq. (6), then constraint rows one at a time (Alg. 2, or Alg. 1 when
+    candidate rows ``features`` are given) while eq. (10) falls (§III-C).
+
+    Args:
+        ns_basis: RBFs of ``u_ns`` (int or ``"auto"``: chosen by held-out eq. (6)).
+        ns_width: RBF width of ``u_ns`` as a factor of the mean distance between centres, or
+            ``"auto"`` (per problem, by held-out eq. (6) among :data:`NS_WIDTHS`).
+        constraint_basis: RBFs of each row's angles (int, ``1`` = state-independent rows, or
+            ``"auto"``).
+        centres: ``"auto"``, ``"grid"`` or ``"kmeans"``.
+        max_rank: most rows to try (default: ``Q``, or ``min(R, Q)`` with features).
+        objective: ``"eq10"`` (default) or ``"eq8"`` (``"eq12"`` with features) to fit rows;
+            the rank is always chosen by eq. (10).
+        row_model: ``"auto"`` picks, per row and problem, a constant or a state-dependent row by
+            held-out eq. (10); ``"constant"`` or ``"rbf"`` force one.
+        row_ridge: weight of the penalty pulling state-dependent angles towards a constant.
+        solver: ``"lm"`` (batched Levenberg–Marquardt, default) or ``"lbfgs"``.
+        ns_restarts, row_restarts: starts per optimisation (the best is kept).
+        rank_rel_tol, rank_abs_tol: a row is kept only if it lowers eq. (10) by more than
+            ``rank_rel_tol`` of its current value *and* ``rank_abs_tol`` of ``sum ||u||^2``.
+        max_iter: iteration bound of every solve.
+        seed: seeds k-means, restarts and the validation split.
+        progress: show a tqdm bar over the rank steps.
+    """
+
+    def __init__(
+        self,
+        ns_basis: int | str = 16,
+        ns_width: float | str = "auto",
+        constraint_basis: int | str = 16,
+        centres: str = "auto",
+        max_rank: int | None = None,
+        objective: str = "eq10",
+        row_model: str = "auto",
+        row_ridge: float = 1e-4,
+        solver: str = "lm",
+        ns_restarts: int = 3,
+        row_restarts: int = 4,
+        rank_rel_tol: float = 1e-2,
+        rank_abs_tol: float = 1e-7,
+        val_frac: float = 0.2,
+        max_iter: int = 100,
+        seed: int = 0,
+        progress: bool = False,
+        writer=None,
+    ):
+        self.ns_basis = ns_basis
+        self.ns_width = ns_width
+        self.constraint_basis = constraint_basis
+        self.centres = centres
+        self.max_rank = max_rank
+        self.objective = objective
+        self.row_model = row_model
+        self.row_ridge = row_ridge
+        self.solver = solver
+        self.ns_restarts = ns_restarts
+        self.row_restarts = row_restarts
+        self.rank_rel_tol = rank_rel_tol
+        self.rank_abs_tol = rank_abs_tol
+        self.val_frac = val_frac
+        self.max_iter = max_iter
+        self.seed = seed
+        self.progress = progress
+        self.writer = writer
+
+    # ------------------------------------------------------------------ step 1
+    def _ns_fit(self, X: Tensor, Un: Tensor, basis: RBFBasis, weight: Tensor | None):
+        """Eq. (6) from a least-squares start plus perturbed restarts (best kept)."""
+        B, N, Q = Un.shape
+        M = basis.num_basis
+        beta = basis(X)
+        w = weight if weight is not None else Un.new_ones(B, N)
+        bw = beta * w[..., None]
+        G = bw.transpose(1, 2) @ beta
+        reg = 1e-10 * G.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-300)
+        G = G + reg[:, None, None] * torch.eye(M, dtype=G.dtype, device=G.device)
+        W_ls = torch.linalg.solve(G, bw.transpose(1, 2) @ Un)  # (B, M, Q)
+        R = max(1, self.ns_restarts)
+        gen = torch.Generator().manual_seed(self.seed + 1)
+        noise = torch.randn(B, R, M, Q, generator=gen, dtype=Un.dtype).to(Un.device)
+        noise[:, 0] = 0  # the least-squares start itself
+        spread = W_ls.std(dim=(1, 2), keepdim=True).clamp_min(1e-3)[:, None]
+        W0 = (W_ls[:, None] + 0.5 * spread * noise).reshape(B * R, M, Q)
+        rep = lambda t: t.repeat_interleave(R, dim=0)  # noqa: E731
+        prob = BasisLeastSquares(
+            rep(beta), NullSpaceResidual(rep(Un)), Q, None if weight is None else rep(weight)
+        )
+        W, info = solve(prob, W0, self.solver, max_iter=self.max_iter)
+        cost = info.cost.view(B, R)
+        best = torch.nan_to_num(cost, nan=math.inf).argmin(1)
+        W = W.view(B, R, M, Q)[torch.arange(B), best]
+        return W, cost[torch.arange(B), best], info
+
+    def _ns_basis(self, X: Tensor, Un: Tensor, M: int, weight: Tensor | None = None) -> RBFBasis:
+        """Centres for ``M`` RBFs and the width: ``ns_width`` times the mean distance between
+        centres, or (``"auto"``) per problem the factor of :data:`NS_WIDTHS` with the lowest
+        held-out eq. (6) residual."""
+        basis = RBFBasis.fit(X, M, self.centres, seed=self.seed)
+        if self.ns_width != "auto":
+            return RBFBasis(basis.centres, basis.width * float(self.ns_width))
+        B, N, _ = X.shape
+        C = len(NS_WIDTHS)
+        tr, va = _split_masks(B, N, self.val_frac, self.seed, Un)
+        if weight is not None:
+            tr, va = tr * weight, va * weight
+        rep = lambda t: t.repeat_interleave(C, dim=0)  # noqa: E731
+        factors = torch.tensor(NS_WIDTHS, dtype=X.dtype, device=X.device).repeat(B)
+        cand = RBFBasis(rep(basis.centres), rep(basis.width) * factors)
+        W, _, _ = self._ns_fit(rep(X), rep(Un), cand, rep(tr))
+        r = NullSpaceResidual(rep(Un))(cand(rep(X)) @ W, slice(None))[..., 0]
+        score = ((r.square() * rep(va)).sum(-1) / rep(va).sum(-1).clamp_min(1)).view(B, C)
+        best = torch.nan_to_num(score, nan=math.inf).argmin(1)
+        return RBFBasis(basis.centres, basis.width * factors.view(B, C)[torch.arange(B), best])
+
+    def _ns_auto_size(self, X: Tensor, Un: Tensor) -> int:
+        """``ns_basis="auto"``: the smallest size within 5 % of the best held-out eq. (6)."""
+        P = X.shape[-1]
+        sizes = AUTO_GRID_SIZES if P <= 2 else AUTO_KMEANS_SIZES
+        N = X.shape[1]
+        sizes = [m for m in sizes if m <= max(1, N // 4)] or [min(sizes[0], N)]
+        tr, va = _split_masks(X.shape[0], N, self.val_frac, self.seed + 3, Un)
+        scores = []
+        for m in sizes:
+            basis = self._ns_basis(X, Un, m, tr)
+            W, _, _ = self._ns_fit(X, Un, basis, tr)
+            r = NullSpaceResidual(Un)(basis(X) @ W, slice(None))[..., 0]
+            scores.append(((r.square() * va).sum(-1) / va.sum(-1)).mean())
+        scores_t = torch.stack(scores)
+        ok = scores_t <= scores_t.min() * 1.05
+        return sizes[int(ok.nonzero()[0])]
+
+    # ------------------------------------------------------------------ step 2
+    def _const_inits(self, Uns, Uts, prev, Phi, R, n_random):
+        """Candidate constant directions ``(B, C, R)`` for the next row."""
+        B, N, Q = Uns.shape
+        eye = torch.eye(R, dtype=Uns.dtype, device=Uns.device)
+        cands = []
+        if Phi is None:
+            # Closed form of eq. (10) (or (8)) for a constant row in the complement: top
+            # eigenvector of sum_n Pp (u_ts u_ts^T - u_ns u_ns^T) Pp, earlier rows penalised.
+            Pp = eye - prev.transpose(-1, -2) @ prev  # (B, N, R, R)
+            Dm = -Uns[..., :, None] * Uns[..., None, :]
+            if self.objective == "eq10":
+                Dm = Dm + Uts[..., :, None] * Uts[..., None, :]
+            S = (Pp @ Dm @ Pp).sum(1)
+            kappa = Dm.abs().sum((1, 2, 3)).clamp_min(1.0) * 10
+            S = S - kappa[:, None, None] * (eye - Pp).mean(1)
+            _, vecs = torch.linalg.eigh(S)
+            cands.append(vecs[..., -1])
+        else:
+            cands.extend(eye[r].expand(B, R) for r in range(R))
+        gen = torch.Generator().manual_seed(self.seed + 2 + prev.shape[-2])
+        for _ in range(n_random):
+            v = torch.randn(B, R, generator=gen, dtype=Uns.dtype).to(Uns.device)
+            cands.append(v / v.norm(dim=-1, keepdim=True))
+        return torch.stack(cands, dim=1)
+
+    def _row_solve(self, beta, Uns, Uts, prev, Phi, W0, weight, ridge):
+        """One batched solve of a row; ``W0 (B*C, M, R-1)`` for ``C`` starts per problem."""
+        B = Uns.shape[0]
+        C = W0.shape[0] // B
+        rep = lambda t: None if t is None else t.repeat_interleave(C, dim=0)  # noqa: E731
+        res = RowResidual(rep(prev), rep(Uns), rep(Uts), rep(Phi), self.objective)
+        prob = BasisLeastSquares(rep(beta), res, W0.shape[-1], rep(weight), ridge)
+        W, info = solve(prob, W0, self.solver, max_iter=self.max_iter)
+        cost = torch.nan_to_num(info.cost.view(B, C), nan=math.inf)
+        best = cost.argmin(1)
+        return W.view(B, C, *W.shape[1:])[torch.arange(B), best], cost[torch.arange(B), best]
+
+    def _row_cost(self, beta, W, Uns, Uts, prev, Phi, weight):
+        """Eq. (10) after adding the row ``W`` (per problem, weighted points)."""
+        res = RowResidual(prev, Uns, Uts, Phi, "eq10")
+        r = res(beta @ W, slice(None))
+        return (r.square().sum(-1) * weight).sum(-1)
+
+    def _fit_row(self, X, basis_c, Uns, Uts, prev, Phi, R):
+        """Fit row ``s`` for every problem: constant and (optionally) state-dependent
+        candidates; returns weights ``(B, M, R-1)`` and the kind chosen ``(B,)``."""
+        B, N, _ = Uns.shape
+        K = R - 1
+        ones = Uns.new_ones(B, N, 1)
+        dirs = self._const_inits(Uns, Uts, prev, Phi, R, self.row_restarts)  # (B, C, R)
+        C = dirs.shape[1]
+        # Starts inside the complement of the earlier rows (their mean over points).
+        th0 = unit_to_angles(dirs).reshape(B * C, 1, K)
+        W_c, _ = self._row_solve(ones, Uns, Uts, prev, Phi, th0, None, 0.0)
+        M = basis_c.num_basis
+        kind = torch.zeros(B, dtype=torch.long, device=Uns.device)
+        W_const = W_c.expand(B, M, K).clone()
+        if M == 1 or self.row_model == "constant" or K == 0:
+            return W_const, kind
+        beta = basis_c(X)
+        ridge = self.row_ridge * N
+        if self.row_model == "rbf":
+            W_r, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_const, None, ridge)
+            return W_r, torch.ones_like(kind)
+        tr, va = _split_masks(B, N, self.val_frac, self.seed + prev.shape[-2], Uns)
+        W_ct, _ = self._row_solve(ones, Uns, Uts, prev, Phi, W_c, tr, 0.0)
+        W_rt, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_ct.expand(B, M, K).clone(), tr, ridge)
+        e_c = self._row_cost(ones, W_ct, Uns, Uts, prev, Phi, va)
+        e_r = self._row_cost(beta, W_rt, Uns, Uts, prev, Phi, va)
+        # Prefer the constant row unless the state-dependent one is clearly better held-out.
+        use_rbf = e_r < 0.5 * e_c
+        if bool(use_rbf.any()):
+            W_r, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_rt, None, ridge)
+            W_const = torch.where(use_rbf[:, None, None], W_r, W_const)
+        return W_const, use_rbf.long()
+
+    # ------------------------------------------------------------------ the pipeline
+    def fit(
+        self,
+        X: Tensor,
+        U: Tensor,
+        features: Callable[[Tensor], Tensor] | None = None,
+        U_ns: Tensor | None = None,
+    ) -> tuple[NullSpaceComponent | None, ConstraintModel, Tensor, TrainInfo]:
+        """Learn from ``X (B, N, P)``, ``U (B, N, Q)``.
+
+        Returns the null-space model (``None`` when ``U_ns`` was given), the constraint model,
+        ``u_ns`` at the training points ``(B, N, Q)`` and a :class:`TrainInfo`.
+        """
+        B, N, Q = U.shape
+        scale = U.square().sum(-1).mean(-1).sqrt()  # (B,), > 0 (checked by the API)
+        Un = U / scale[:, None, None]
+        log: list = []
+
+        # Step 1: u_ns by eq. (6).
+        if U_ns is None:
+            M_ns = self._ns_auto_size(X, Un) if self.ns_basis == "auto" else int(self.ns_basis)
+            basis = self._ns_basis(X, Un, M_ns)
+            W, ns_cost, info = self._ns_fit(X, Un, basis, None)
+            ns_model = NullSpaceComponent(basis, W, scale)
+            Uns = basis(X) @ W
+            log.append(("step1/eq6", [h.view(B, -1)[:, 0] for h in info.history]))
+        else:
+            M_ns, ns_model, Uns = 0, None, U_ns / scale[:, None, None]
+            ns_cost = NullSpaceResidual(Un)(Uns, slice(None)).square().sum((-1, -2))
+        Uts = Un - Uns
+
+        # Step 2: rows, greedily, while eq. (10) falls.
+        Phi = features(X) if features is not None else None
+        R = Phi.shape[-2] if Phi is not None else Q
+        S_max = self.max_rank if self.max_rank is not None else min(R, Q)
+        S_max = max(0, min(S_max, R))
+        if self.constraint_basis == "auto":
+            M_c = 16 if X.shape[-1] <= 2 else 20
+        else:
+            M_c = int(self.constraint_basis)
+        basis_c = RBFBasis.fit(X, M_c, self.centres, seed=self.seed)
+        beta_c = basis_c(X) if M_c > 1 else Un.new_ones(B, N, 1)
+        prev = Un.new_zeros(B, N, 0, R)
+        energy = Un.square().sum((-1, -2))
+        E = [Uts.square().sum((-1, -2))]
+        growing = torch.ones(B, dtype=torch.bool, device=U.device)
+        weights, active_cols, kinds = [], [], []
+        steps = range(S_max)
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            steps = tqdm(steps, desc="rank", leave=False)
+        for s in steps:
+            if not bool(growing.any()):
+                break
+            W_s, kind = self._fit_row(X, basis_c, Uns, Uts, prev, Phi, R)
+            ones = Un.new_ones(B, N)
+            E_s = self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, ones)
+            drop = E[-1] - E_s
+            keep = growing & (drop > self.rank_rel_tol * E[-1]) & (drop > self.rank_abs_tol * energy)
+            growing = keep
+            weights.append(W_s)
+            active_cols.append(keep)
+            kinds.append(kind)
+            E.append(E_s)
+            lam = complement_unit(angles_to_unit(beta_c @ W_s), prev)
+            prev = torch.cat([prev, lam[..., None, :]], dim=-2)
+        S_fit = len(weights)
+        active = (
+            torch.stack(active_cols, 1)
+            if S_fit
+            else torch.zeros(B, 0, dtype=torch.bool, device=U.device)
+        )
+        eq10 = torch.full((B, S_max + 1), math.nan, dtype=U.dtype, device=U.device)
+        eq10[:, : S_fit + 1] = torch.stack(E, 1)
+        # Drop trailing rows no problem kept.
+        n_keep = int(active.sum(1).max()) if S_fit else 0
+        cmodel = ConstraintModel(basis_c, weights[:n_keep], active[:, :n_keep].contiguous(), R, features)
+        row_kind = torch.stack(kinds, 1) if kinds else torch.zeros(B, 0, dtype=torch.long)
+        info = TrainInfo(eq10, ns_cost, M_ns, M_c, row_kind[:, :n_keep], log)
+        return ns_model, cmodel, Uns * scale[:, None, None], info
