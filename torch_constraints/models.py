@@ -59,6 +59,16 @@ class NullSpaceResidual:
     def __call__(self, z: Tensor, sl: slice) -> Tensor:
         return eq6_residual(z, self.U[:, sl], self.eps)[..., None]
 
+    def linearize(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
+        """Residual ``(B, n, 1)`` and its analytic Jacobian ``dr/dz (B, n, 1, Q)``."""
+        u = self.U[:, sl]
+        sq = z.square().sum(-1, keepdim=True)
+        s = (sq + self.eps**2).sqrt()
+        num = (z * u).sum(-1, keepdim=True) - sq
+        r = num / s
+        G = (u - 2 * z) / s - (r / s.square()) * z
+        return r, G[..., None, :]
+
     def subset(self, idx: Tensor) -> NullSpaceResidual:
         return NullSpaceResidual(self.U[idx], self.eps)
 

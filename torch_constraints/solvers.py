@@ -102,31 +102,27 @@ class BasisLeastSquares:
         B, M, K = self.B, self.M, self.K
         cost = W.new_zeros(B)
         g = W.new_zeros(B, M, K)
-        H = W.new_zeros(B, M, K, K, M)
+        H = W.new_zeros(B, M, K, M, K)
         eye = torch.eye(K, dtype=W.dtype, device=W.device)
         with torch.no_grad():
             for sl in self._chunks():
                 beta = self.beta[:, sl]
                 z = beta @ W  # (B, n, K)
-                # G = dr/dz by K forward-mode products: r_n depends on z_n only.
-                cols = []
-                r = None
-                for k in range(K):
-                    t = eye[k].expand_as(z)
-                    r, dr = torch.func.jvp(lambda zz, sl=sl: self.residual(zz, sl), (z,), (t,))
-                    cols.append(dr)
-                if r is None:  # K == 0: nothing to fit
-                    r = self.residual(z, sl)
-                    G = r.new_zeros(*r.shape, 0)
-                else:
-                    G = torch.stack(cols, dim=-1)  # (B, n, L, K)
+                r, G = self._point_jacobian(z, sl)
                 r, G = self._weighted(r, sl), self._weighted_jac(G, sl)
                 cost += 0.5 * r.square().sum((-1, -2))
                 g += torch.einsum("bnm,bnk->bmk", beta, torch.einsum("bnlk,bnl->bnk", G, r))
-                GtG = torch.einsum("bnlk,bnlj->bnkj", G, G)  # (B, n, K, K)
-                T = (beta[..., :, None, None] * GtG[..., None, :, :]).flatten(2)  # (B, n, M*K*K)
-                H += (T.transpose(1, 2) @ beta).view(B, M, K, K, M)
-        H = H.permute(0, 1, 2, 4, 3).reshape(B, M * K, M * K)
+                L = G.shape[-2]
+                if L <= K:
+                    # Form the chunk's Jacobian rows (L*M*K per point) and take J^T J.
+                    J = (G[..., :, None, :] * beta[..., None, :, None]).reshape(B, -1, M * K)
+                    H += (J.transpose(1, 2) @ J).view(B, M, K, M, K)
+                else:
+                    # Cheaper when L > K: sum_n beta_n beta_n^T (x) G_n^T G_n (M*K*K per point).
+                    GtG = torch.einsum("bnlk,bnlj->bnkj", G, G)
+                    T = (beta[..., :, None, None] * GtG[..., None, :, :]).flatten(2)
+                    H += (T.transpose(1, 2) @ beta).view(B, M, K, K, M).permute(0, 1, 2, 4, 3)
+        H = H.reshape(B, M * K, M * K)
         CW, ridge = self._penalty(W)
         cost = cost + 0.5 * ridge * CW.square().sum((-1, -2))
         g = g + ridge[:, None, None] * CW
@@ -135,6 +131,22 @@ class BasisLeastSquares:
             Cm = Cm - 1.0 / M
         H = H + ridge[:, None, None] * torch.kron(Cm, eye)
         return cost, g.reshape(B, M * K), H
+
+    def _point_jacobian(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
+        """Residuals ``(B, n, L)`` and ``G = dr/dz (B, n, L, K)``: analytic when the residual
+        provides ``linearize``, else by ``K`` forward-mode products (``r_n`` depends on ``z_n``
+        only, so one tangent per coordinate of ``z`` gives a column of every ``G_n``)."""
+        if hasattr(self.residual, "linearize"):
+            return self.residual.linearize(z, sl)
+        if self.K == 0:
+            r = self.residual(z, sl)
+            return r, r.new_zeros(*r.shape, 0)
+        eye = torch.eye(self.K, dtype=z.dtype, device=z.device)
+        cols = []
+        for k in range(self.K):
+            r, dr = torch.func.jvp(lambda zz: self.residual(zz, sl), (z,), (eye[k].expand_as(z),))
+            cols.append(dr)
+        return r, torch.stack(cols, dim=-1)
 
     def _weighted_jac(self, G: Tensor, sl: slice) -> Tensor:
         if self.weight is None:
@@ -171,8 +183,8 @@ def levenberg_marquardt(
     problem: BasisLeastSquares,
     W0: Tensor,
     max_iter: int = 100,
-    ftol: float = 1e-12,
-    xtol: float = 1e-12,
+    ftol: float = 1e-10,
+    xtol: float = 1e-10,
     gtol: float = 1e-14,
 ) -> tuple[Tensor, SolveInfo]:
     """Batched Levenberg–Marquardt on ``problem`` from ``W0 (B, M, K)``.
@@ -189,53 +201,60 @@ def levenberg_marquardt(
     w = W0.reshape(B, D).clone()
     if D == 0:
         cost = problem.cost(W0)
-        return W0.clone(), SolveInfo(cost, torch.zeros(B, dtype=torch.long), torch.ones(B, dtype=torch.bool), [cost])
+        done = torch.ones(B, dtype=torch.bool, device=W0.device)
+        return W0.clone(), SolveInfo(cost, torch.zeros(B, dtype=torch.long), done, [cost])
     cost, g, H = problem.linearize(w.view(B, M, K))
-    scale = H.diagonal(dim1=-2, dim2=-1).clamp_min(torch.finfo(w.dtype).tiny)
+    tiny = torch.finfo(w.dtype).tiny
+    scale = H.diagonal(dim1=-2, dim2=-1).clamp_min(tiny)
     scale = torch.maximum(scale, 1e-12 * scale.amax(-1, keepdim=True))
-    mu = 1e-3 * torch.ones(B, dtype=w.dtype, device=w.device)
-    nu = torch.full_like(mu, 2.0)
+    mu = torch.full_like(cost, 1e-3)
+    nu = torch.full_like(cost, 2.0)
     active = torch.isfinite(cost)
     converged = torch.zeros(B, dtype=torch.bool, device=w.device)
     iters = torch.zeros(B, dtype=torch.long, device=w.device)
     history = [cost.clone()]
-    tiny_cost = cost.clamp_min(0) * 1e-30
+    floor = cost.clamp_min(0) * 1e-30
+    sub, sub_idx = problem, None
     for _ in range(max_iter):
-        if not bool(active.any()):
+        idx = active.nonzero().squeeze(1)
+        if idx.numel() == 0:
             break
-        A = H + torch.diag_embed(mu[:, None] * scale)
-        Lc, info = torch.linalg.cholesky_ex(A)
+        # Work on the unconverged problems only (they are independent).
+        if idx.numel() == B:
+            sub, sub_idx = problem, None
+        elif sub_idx is None or not torch.equal(sub_idx, idx):
+            sub, sub_idx = problem.subset(idx), idx
+        wa, ga, Ha, ca = w[idx], g[idx], H[idx], cost[idx]
+        mua, nua, sca = mu[idx], nu[idx], scale[idx]
+        Lc, info = torch.linalg.cholesky_ex(Ha + torch.diag_embed(mua[:, None] * sca))
         ok = info == 0
-        step = torch.cholesky_solve(-g[..., None], Lc).squeeze(-1)
-        step = torch.where(ok[:, None] & active[:, None], step, torch.zeros_like(step))
-        step = torch.nan_to_num(step, nan=0.0, posinf=0.0, neginf=0.0)
-        w_new = w + step
-        cost_new, g_new, H_new = problem.linearize(w_new.view(B, M, K))
-        pred = 0.5 * (step * (mu[:, None] * scale * step - g)).sum(-1)
-        actual = cost - cost_new
-        rho = actual / pred.clamp_min(torch.finfo(w.dtype).tiny)
-        accept = active & ok & torch.isfinite(cost_new) & (actual > 0) & (pred > 0)
-        iters += active.long()
-        # Per-problem updates.
-        w = torch.where(accept[:, None], w_new, w)
-        old_cost = cost
-        cost = torch.where(accept, cost_new, cost)
-        g = torch.where(accept[:, None], g_new, g)
-        H = torch.where(accept[:, None, None], H_new, H)
-        scale = torch.where(
-            accept[:, None], torch.maximum(scale, H_new.diagonal(dim1=-2, dim2=-1)), scale
-        )
+        step = torch.cholesky_solve(-ga[..., None], Lc).squeeze(-1)
+        step = torch.nan_to_num(torch.where(ok[:, None], step, torch.zeros_like(step)), 0.0, 0.0, 0.0)
+        w_new = wa + step
+        c_new, g_new, H_new = sub.linearize(w_new.view(-1, M, K))
+        pred = 0.5 * (step * (mua[:, None] * sca * step - ga)).sum(-1)
+        actual = ca - c_new
+        rho = actual / pred.clamp_min(tiny)
+        acc = ok & torch.isfinite(c_new) & (actual > 0) & (pred > 0)
+        iters[idx] += 1
+        a1 = acc[:, None]
+        w[idx] = torch.where(a1, w_new, wa)
+        cost[idx] = torch.where(acc, c_new, ca)
+        g[idx] = torch.where(a1, g_new, ga)
+        H[idx] = torch.where(acc[:, None, None], H_new, Ha)
+        scale[idx] = torch.where(a1, torch.maximum(sca, H_new.diagonal(dim1=-2, dim2=-1)), sca)
         shrink = torch.clamp(1 - (2 * rho - 1) ** 3, min=1.0 / 3.0)
-        mu = torch.where(accept, mu * shrink, torch.where(active, mu * nu, mu))
-        nu = torch.where(accept, torch.full_like(nu, 2.0), torch.where(active, nu * 2, nu))
-        small_red = accept & (actual <= ftol * old_cost) & (pred <= ftol * old_cost)
-        small_step = active & (step.norm(dim=-1) <= xtol * (w.norm(dim=-1) + xtol))
-        small_grad = active & (g.abs().amax(-1) <= gtol * (1 + cost))
-        exact = active & (cost <= tiny_cost)
-        stuck = active & (mu > 1e30)
+        mu[idx] = torch.where(acc, mua * shrink, mua * nua)
+        nu[idx] = torch.where(acc, torch.full_like(nua, 2.0), nua * 2)
+        wn = w[idx].norm(dim=-1)
+        small_red = acc & (actual <= ftol * ca) & (pred <= ftol * ca)
+        small_step = step.norm(dim=-1) <= xtol * (wn + xtol)
+        small_grad = g[idx].abs().amax(-1) <= gtol * (1 + cost[idx])
+        exact = cost[idx] <= floor[idx]
+        stuck = mu[idx] > 1e30
         done = small_red | small_step | small_grad | exact | stuck
-        converged |= done & ~stuck
-        active &= ~done
+        converged[idx] = done & ~stuck
+        active[idx] = ~done
         history.append(cost.clone())
     return w.view(B, M, K), SolveInfo(cost, iters, converged, history)
 
@@ -258,7 +277,7 @@ def lbfgs(
     history: list[list[float]] = []
     for b in range(B):
         sub = problem.subset(torch.tensor([b], device=W0.device))
-        W = W0[b : b + 1].clone().requires_grad_(True)
+        W = W0[b : b + 1].detach().clone(memory_format=torch.contiguous_format).requires_grad_(True)
         n_it = 0
         hist = []
         with torch.no_grad():

@@ -53,6 +53,18 @@ def _split_masks(B: int, N: int, frac: float, seed: int, like: Tensor) -> tuple[
     return 1 - val, val
 
 
+def _whitening(beta: Tensor, weight: Tensor | None, rtol: float = 1e-7) -> tuple[Tensor, Tensor]:
+    """``T (B, M, M)`` with orthonormal columns of ``sqrt(w) beta T`` and its (pseudo-)inverse;
+    directions with singular values below ``rtol`` of the largest are dropped."""
+    bw = beta if weight is None else beta * weight[..., None].sqrt()
+    _, S, Vh = torch.linalg.svd(bw, full_matrices=False)
+    keep = S > rtol * S[:, :1]
+    S_safe = torch.where(keep, S, torch.ones_like(S))
+    T = Vh.transpose(1, 2) * torch.where(keep, 1 / S_safe, torch.zeros_like(S))[:, None, :]
+    Tinv = Vh * torch.where(keep, S, torch.zeros_like(S))[:, :, None]
+    return T, Tinv
+
+
 class Trainer:
     """Learns ``u_ns`` by eq. (6), then constraint rows one at a time (Alg. 2, or Alg. 1 when
     candidate rows ``features`` are given) while eq. (10) falls (§III-C).
@@ -120,53 +132,96 @@ class Trainer:
         self.writer = writer
 
     # ------------------------------------------------------------------ step 1
-    def _ns_fit(self, X: Tensor, Un: Tensor, basis: RBFBasis, weight: Tensor | None):
-        """Eq. (6) from a least-squares start plus perturbed restarts (best kept)."""
-        B, N, Q = Un.shape
-        M = basis.num_basis
-        beta = basis(X)
-        w = weight if weight is not None else Un.new_ones(B, N)
+    def _ns_starts(self, beta: Tensor, Un: Tensor, w: Tensor, R: int) -> tuple[Tensor, Tensor]:
+        """Starts for eq. (6): the least-squares regression ``W_ls`` of ``U`` on ``beta``
+        (weights ``w``), ``R - 1`` perturbations of it, and regressions of ``U`` projected on
+        ``Q`` directions (``Q = 2``: evenly spaced angles; else seeded random subspaces of
+        dimension ``1..Q-1``). A projection start is exact for a constant constraint whose null
+        space it hits, and it reaches basins that perturbing ``W_ls`` does not (linear toy:
+        every trial right, against about 1 in 10 wrong without them).
+
+        Returns ``W_ls (B, M, Q)`` and all starts ``(B, R + Q, M, Q)``.
+        """
+        B, N, M = beta.shape
+        Q = Un.shape[-1]
+        gen = torch.Generator().manual_seed(self.seed + 1)
+        targets = [Un]
+        if Q > 1:
+            for i in range(Q):
+                if Q == 2:
+                    ang = torch.tensor(math.pi * (i + 0.5) / Q)
+                    D = torch.stack([torch.cos(ang), torch.sin(ang)])[:, None]
+                else:
+                    D = torch.linalg.qr(torch.randn(Q, 1 + i % (Q - 1), generator=gen))[0]
+                D = D.to(Un)
+                targets.append(Un @ D @ D.T)
+        Tg = torch.stack(targets, 1)  # (B, 1 + Q', N, Q)
         bw = beta * w[..., None]
         G = bw.transpose(1, 2) @ beta
         reg = 1e-10 * G.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-300)
         G = G + reg[:, None, None] * torch.eye(M, dtype=G.dtype, device=G.device)
-        W_ls = torch.linalg.solve(G, bw.transpose(1, 2) @ Un)  # (B, M, Q)
-        R = max(1, self.ns_restarts)
-        gen = torch.Generator().manual_seed(self.seed + 1)
+        Wt = torch.linalg.solve(G[:, None], bw.transpose(1, 2)[:, None] @ Tg)  # (B, 1+Q', M, Q)
+        W_ls = Wt[:, 0]
         noise = torch.randn(B, R, M, Q, generator=gen, dtype=Un.dtype).to(Un.device)
-        noise[:, 0] = 0  # the least-squares start itself
+        noise[:, 0] = 0
         spread = W_ls.std(dim=(1, 2), keepdim=True).clamp_min(1e-3)[:, None]
-        W0 = (W_ls[:, None] + 0.5 * spread * noise).reshape(B * R, M, Q)
-        rep = lambda t: t.repeat_interleave(R, dim=0)  # noqa: E731
-        prob = BasisLeastSquares(
-            rep(beta), NullSpaceResidual(rep(Un)), Q, None if weight is None else rep(weight)
-        )
-        W, info = solve(prob, W0, self.solver, max_iter=self.max_iter)
-        cost = info.cost.view(B, R)
-        best = torch.nan_to_num(cost, nan=math.inf).argmin(1)
-        W = W.view(B, R, M, Q)[torch.arange(B), best]
-        return W, cost[torch.arange(B), best], info
+        perturbed = W_ls[:, None] + 0.5 * spread * noise
+        return W_ls, torch.cat([perturbed, Wt[:, 1:]], dim=1)
 
-    def _ns_basis(self, X: Tensor, Un: Tensor, M: int, weight: Tensor | None = None) -> RBFBasis:
-        """Centres for ``M`` RBFs and the width: ``ns_width`` times the mean distance between
-        centres, or (``"auto"``) per problem the factor of :data:`NS_WIDTHS` with the lowest
-        held-out eq. (6) residual."""
-        basis = RBFBasis.fit(X, M, self.centres, seed=self.seed)
-        if self.ns_width != "auto":
-            return RBFBasis(basis.centres, basis.width * float(self.ns_width))
-        B, N, _ = X.shape
-        C = len(NS_WIDTHS)
+    def _ns_solve(self, beta: Tensor, Un: Tensor, W0: Tensor, weight: Tensor | None):
+        """Eq. (6) by the chosen solver for ``B`` problems from ``W0 (B, M, Q)``.
+
+        The solve runs in whitened features ``beta T`` (``T = V S^-1`` from the SVD of the
+        weighted ``beta``): wide normalised RBFs are nearly collinear (condition numbers up to
+        1e8 on the toy), and whitening cut the LM iterations 3-5x and found better minima.
+        """
+        T, Tinv = _whitening(beta, weight)
+        prob = BasisLeastSquares(beta @ T, NullSpaceResidual(Un), Un.shape[-1], weight)
+        W, info = solve(prob, Tinv @ W0, self.solver, max_iter=self.max_iter)
+        return T @ W, info
+
+    def _step1(self, X: Tensor, Un: Tensor, M: int):
+        """Step 1, eq. (6), with model selection on held-out points.
+
+        Every start (the least-squares regression of ``U`` on ``beta`` and perturbations of it)
+        at every RBF width (``ns_width``, or each factor of :data:`NS_WIDTHS` times the mean
+        distance between centres) is fitted on a training split; per problem, the fit with the
+        lowest held-out eq. (6) residual wins and is polished on all points. Held-out, not
+        training, residuals decide because eq. (6) has spurious minima that fit the training
+        points *better* than the right solution (measured on the toy: choosing the lowest
+        training cost among restarts picked NNCE 0.36 over 2e-8). Fits that collapse towards
+        the trivial minimiser ``u_ns -> 0`` (under a quarter of the energy of the problem's most
+        energetic candidate) lose to any that do not.
+
+        Returns the basis (widths chosen per problem), weights ``(B, M, Q)``, the final
+        eq. (6) cost ``(B,)``, the solver info of the polish and the held-out score ``(B,)``.
+        """
+        B, N, Q = Un.shape
+        base = RBFBasis.fit(X, M, self.centres, seed=self.seed)
+        factors_list = NS_WIDTHS if self.ns_width == "auto" else (float(self.ns_width),)
+        C, R = len(factors_list), max(1, self.ns_restarts)
+        factors = torch.tensor(factors_list, dtype=X.dtype, device=X.device)
         tr, va = _split_masks(B, N, self.val_frac, self.seed, Un)
-        if weight is not None:
-            tr, va = tr * weight, va * weight
-        rep = lambda t: t.repeat_interleave(C, dim=0)  # noqa: E731
-        factors = torch.tensor(NS_WIDTHS, dtype=X.dtype, device=X.device).repeat(B)
-        cand = RBFBasis(rep(basis.centres), rep(basis.width) * factors)
-        W, _, _ = self._ns_fit(rep(X), rep(Un), cand, rep(tr))
-        r = NullSpaceResidual(rep(Un))(cand(rep(X)) @ W, slice(None))[..., 0]
-        score = ((r.square() * rep(va)).sum(-1) / rep(va).sum(-1).clamp_min(1)).view(B, C)
-        best = torch.nan_to_num(score, nan=math.inf).argmin(1)
-        return RBFBasis(basis.centres, basis.width * factors.view(B, C)[torch.arange(B), best])
+        rep = lambda t, k: t.repeat_interleave(k, dim=0)  # noqa: E731
+        cand = RBFBasis(rep(base.centres, C), rep(base.width, C) * factors.repeat(B))
+        Xc, Uc, trc = rep(X, C), rep(Un, C), rep(tr, C)
+        beta = cand(Xc)  # (B*C, N, M)
+        _, W0 = self._ns_starts(beta, Uc, trc, R)
+        R = W0.shape[1]
+        W, _ = self._ns_solve(rep(beta, R), rep(Uc, R), W0.reshape(B * C * R, M, Q), rep(trc, R))
+        r = NullSpaceResidual(rep(Uc, R))(rep(beta, R) @ W, slice(None))[..., 0]
+        vr = rep(rep(va, C), R)
+        score = torch.nan_to_num((r.square() * vr).sum(-1) / vr.sum(-1).clamp_min(1), nan=math.inf)
+        energy = ((rep(beta, R) @ W).square().sum(-1) * rep(trc, R)).sum(-1).view(B, C * R)
+        collapsed = energy < 0.25 * energy.amax(1, keepdim=True)
+        score = score.view(B, C * R)
+        score = torch.where(collapsed & ~collapsed.all(1, keepdim=True), math.inf, score)
+        best = score.argmin(1)
+        ar = torch.arange(B, device=X.device)
+        W_best = W.view(B, C * R, M, Q)[ar, best]
+        basis = RBFBasis(base.centres, base.width * factors[best // R])
+        W_fin, info = self._ns_solve(basis(X), Un, W_best, None)
+        return basis, W_fin, info.cost, info, score[ar, best]
 
     def _ns_auto_size(self, X: Tensor, Un: Tensor) -> int:
         """``ns_basis="auto"``: the smallest size within 5 % of the best held-out eq. (6)."""
@@ -174,15 +229,8 @@ class Trainer:
         sizes = AUTO_GRID_SIZES if P <= 2 else AUTO_KMEANS_SIZES
         N = X.shape[1]
         sizes = [m for m in sizes if m <= max(1, N // 4)] or [min(sizes[0], N)]
-        tr, va = _split_masks(X.shape[0], N, self.val_frac, self.seed + 3, Un)
-        scores = []
-        for m in sizes:
-            basis = self._ns_basis(X, Un, m, tr)
-            W, _, _ = self._ns_fit(X, Un, basis, tr)
-            r = NullSpaceResidual(Un)(basis(X) @ W, slice(None))[..., 0]
-            scores.append(((r.square() * va).sum(-1) / va.sum(-1)).mean())
-        scores_t = torch.stack(scores)
-        ok = scores_t <= scores_t.min() * 1.05
+        scores = torch.stack([self._step1(X, Un, m)[-1].mean() for m in sizes])
+        ok = scores <= scores.min() * 1.05
         return sizes[int(ok.nonzero()[0])]
 
     # ------------------------------------------------------------------ step 2
@@ -283,8 +331,7 @@ class Trainer:
         # Step 1: u_ns by eq. (6).
         if U_ns is None:
             M_ns = self._ns_auto_size(X, Un) if self.ns_basis == "auto" else int(self.ns_basis)
-            basis = self._ns_basis(X, Un, M_ns)
-            W, ns_cost, info = self._ns_fit(X, Un, basis, None)
+            basis, W, ns_cost, info, _ = self._step1(X, Un, M_ns)
             ns_model = NullSpaceComponent(basis, W, scale)
             Uns = basis(X) @ W
             log.append(("step1/eq6", [h.view(B, -1)[:, 0] for h in info.history]))

@@ -1,0 +1,64 @@
+"""Shared helpers of the experiment scripts: evaluation on test data and Markdown output."""
+
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+
+import torch
+
+import torch_constraints as tc
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def evaluate(model: tc.LearnedConstraints, test) -> dict[str, torch.Tensor]:
+    """NNCE, NPPE, NPOE (eq. 14–16) of a (batched) model on test data with ground truth."""
+    N_learnt = model.projection(test.X)
+    return {
+        "NNCE": tc.nnce(test.u_ns, model.null_space_component(test.X), test.U),
+        "NPPE": tc.nppe(test.N, N_learnt, test.pi, test.U),
+        "NPOE": tc.npoe(N_learnt, test.u_ns, test.u_ts, test.U),
+    }
+
+
+def fmt(x: torch.Tensor, scale: float = 100.0) -> str:
+    """``mean ± s.d. (median)`` of ``x * scale`` in compact notation."""
+    x = x.double() * scale
+    return f"{g(x.mean())} ± {g(x.std())} ({g(x.median())})"
+
+
+def g(v) -> str:
+    v = float(v)
+    if v == 0 or 1e-3 <= abs(v) < 1e3:
+        return f"{v:.3g}"
+    return f"{v:.2e}"
+
+
+class Timer:
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.seconds = time.perf_counter() - self.t0
+
+
+def machine() -> str:
+    return f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
+
+
+def write(name: str, text: str) -> Path:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / name
+    path.write_text(text)
+    print(f"wrote {path}")
+    return path
+
+
+def warm_up() -> None:
+    """One tiny fit, so that one-off library initialisation is not timed."""
+    g_ = torch.Generator().manual_seed(0)
+    X = torch.rand(40, 2, generator=g_, dtype=torch.float64)
+    tc.learn_constraints(X, torch.randn(40, 2, generator=g_, dtype=torch.float64), ns_basis=4, constraint_basis=4)

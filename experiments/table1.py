@@ -1,0 +1,85 @@
+"""Table I of the paper (§IV-A): the 2-D toy with three null-space policies, 50 trials each.
+
+Each trial draws a constraint angle, 150 training and 150 test points; the model is learnt with
+the paper's settings (M = 16 RBFs on a 4x4 grid for both steps) and evaluated on the test
+points. All 50 trials of a policy are learnt in one batched call. Writes
+``experiments/results/table1.md``.
+
+    python experiments/table1.py [--trials 50]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from _common import Timer, evaluate, fmt, machine, warm_up, write
+
+import torch_constraints as tc
+from torch_constraints.systems import toy
+
+PAPER = {  # Table I, x 1e-2: NNCE, NPPE, NPOE
+    "linear": ("~1e-7", "~1e-9", "~1e-9"),
+    "limit_cycle": ("0.08 ± 0.02", "0.001 ± 0.002", "0.001 ± 0.002"),
+    "sinusoidal": ("5.26 ± 4.46", "0.011 ± 0.017", "0.014 ± 0.021"),
+}
+
+
+def run(policy: str, trials: int, seed: int, **options):
+    train = toy.generate(policy, 150, trials=trials, seed=seed)
+    test = toy.generate(policy, 150, trials=trials, seed=seed + 1000, theta=train.theta)
+    with Timer() as t:
+        model = tc.learn_constraints(train.X, train.U, **options)
+    errors = evaluate(model, test)
+    ok = (model.ranks == 1).float().mean().item()
+    return errors, ok, t.seconds
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=50)
+    args = ap.parse_args(argv)
+    warm_up()
+    rows, total, all_ok, n_trials = [], 0.0, [], 0
+    configs = [(p, {}, "paper settings (M = 16)") for p in toy.POLICIES]
+    configs += [
+        ("sinusoidal", {"ns_basis": 36}, "ns_basis = 36"),
+        ("sinusoidal", {"ns_basis": "auto"}, "ns_basis = auto"),
+        ("limit_cycle", {"objective": "eq8"}, "rows by eq. (8)"),
+        ("limit_cycle", {"solver": "lbfgs"}, "solver = LBFGS"),
+    ]
+    for i, (policy, options, label) in enumerate(configs):
+        trials = args.trials if i < 3 else min(args.trials, 50)
+        errors, ok, seconds = run(policy, trials, seed=10 * i if i >= 3 else toy.POLICIES.index(policy), **options)
+        if i < 3:
+            total += seconds
+            all_ok.append(ok)
+            n_trials += trials
+        paper = PAPER[policy] if i < 3 else ("", "", "")
+        print(f"{policy:12s} {label:24s} NPPE {fmt(errors['NPPE'])}  rank ok {ok:.0%}  {seconds:.2f} s")
+        rows.append(
+            f"| {policy} | {label} | {fmt(errors['NNCE'])} | {paper[0]} | {fmt(errors['NPPE'])} | {paper[1]} "
+            f"| {fmt(errors['NPOE'])} | {paper[2]} | {ok:.0%} | {seconds / trials * 1e3:.1f} |"
+        )
+    text = f"""# Table I — toy example (§IV-A)
+
+Test-set errors ×10⁻², **mean ± s.d. (median)** over {args.trials} trials per policy (150 training,
+150 test points each; a new constraint angle θ ~ U(0, π) per trial). "Paper" columns are the
+paper's Table I (mean ± s.d.). Default options unless stated: `ns_basis=16`,
+`constraint_basis=16` (4×4 grid), rows fitted by eq. (10), rank chosen by eq. (10),
+Levenberg–Marquardt. Made by `python experiments/table1.py` ({machine()}).
+
+| π | setting | NNCE | paper | NPPE | paper | NPOE | paper | correct rank | ms / trial |
+|---|---|---|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+The three paper-setting rows ({n_trials} trials) took **{total:.2f} s** in all (batched: the
+trials of a policy are one call), correct rank in **{sum(all_ok) / len(all_ok):.1%}** of them.
+"ms / trial" is the wall time of the batched call divided by the number of trials.
+"""
+    write("table1.md", text)
+
+
+if __name__ == "__main__":
+    torch.set_default_dtype(torch.float64)
+    main()
