@@ -46,7 +46,8 @@ class Timer:
 
 
 def machine() -> str:
-    return f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
+    cpu = platform.processor() or platform.machine()
+    return f"{cpu}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
 
 
 def write(name: str, text: str) -> Path:
@@ -61,4 +62,6 @@ def warm_up() -> None:
     """One tiny fit, so that one-off library initialisation is not timed."""
     g_ = torch.Generator().manual_seed(0)
     X = torch.rand(40, 2, generator=g_, dtype=torch.float64)
-    tc.learn_constraints(X, torch.randn(40, 2, generator=g_, dtype=torch.float64), ns_basis=4, constraint_basis=4)
+    tc.learn_constraints(
+        X, torch.randn(40, 2, generator=g_, dtype=torch.float64), ns_basis=4, constraint_basis=4
+    )

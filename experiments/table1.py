@@ -50,7 +50,9 @@ def main(argv=None) -> None:
     ]
     for i, (policy, options, label) in enumerate(configs):
         trials = args.trials if i < 3 else min(args.trials, 50)
-        errors, ok, seconds = run(policy, trials, seed=10 * i if i >= 3 else toy.POLICIES.index(policy), **options)
+        errors, ok, seconds = run(
+            policy, trials, seed=10 * i if i >= 3 else toy.POLICIES.index(policy), **options
+        )
         if i < 3:
             total += seconds
             all_ok.append(ok)

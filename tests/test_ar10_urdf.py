@@ -180,9 +180,7 @@ def test_loads_with_pytorch_kinematics_and_agrees(hand):
 
 def test_matches_vendor_description(hand, vendor):
     assert vendor.base_link == VENDOR_ROOT
-    np.testing.assert_allclose(
-        _limits(hand, ACTUATED), _limits(vendor, [VENDOR_JOINT[n] for n in ACTUATED])
-    )
+    np.testing.assert_allclose(_limits(hand, ACTUATED), _limits(vendor, [VENDOR_JOINT[n] for n in ACTUATED]))
 
     # yourdfpy must apply the vendor's distal coupling itself (there is no way to
     # set a mimic joint through update_cfg), otherwise both files would agree
@@ -228,9 +226,7 @@ def test_thumb_tip_jacobian_has_full_column_rank(hand):
 def test_middle_finger_tip_moves_in_one_plane(hand):
     hand.update_cfg({"thumb_rotate": 1.5, "thumb_flex": 0.9})
     q = _random_configs(hand, MIDDLE_JOINTS, N_SAMPLES, seed=2)
-    P = np.stack(
-        [_position(hand, dict(zip(MIDDLE_JOINTS, row, strict=True)), "middle_tip") for row in q]
-    )
+    P = np.stack([_position(hand, dict(zip(MIDDLE_JOINTS, row, strict=True)), "middle_tip") for row in q])
     centred = P - P.mean(axis=0)
     _, s, vt = np.linalg.svd(centred, full_matrices=False)
     normal = vt[-1]

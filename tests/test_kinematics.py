@@ -194,9 +194,7 @@ def test_autograd_matches_jacobian(generic):
 
 
 def test_joint_subset_and_fixed_values(arm):
-    sub = KinematicChain(
-        ARM_URDF, "end_effector", joints=["joint3", "joint1"], q_fixed={"joint2": 0.4}
-    )
+    sub = KinematicChain(ARM_URDF, "end_effector", joints=["joint3", "joint1"], q_fixed={"joint2": 0.4})
     assert sub.joint_names == ["joint3", "joint1"] and sub.n_joints == 2
     qs = _rand_q(sub, 5, seed=5)
     qfull = torch.stack([qs[:, 1], torch.full((5,), 0.4, dtype=torch.float64), qs[:, 0]], 1)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 from collections.abc import Callable
@@ -56,7 +55,10 @@ def _check_basis(name: str, value: Any, n: int) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be a positive int or 'auto', got {value!r}")
     if value > n:
-        raise ValueError(f"{name}={value} basis functions but only {n} data points: give more points or fewer basis functions")
+        raise ValueError(
+            f"{name}={value} basis functions but only {n} data points: "
+            "give more points or fewer basis functions"
+        )
 
 
 def _wrap_features(features: Callable | None, batched: bool) -> Callable | None:
@@ -199,7 +201,9 @@ class LearnedConstraints:
         ns = None
         if self._ns is not None:
             ns = NullSpaceComponent(
-                _basis_slice(self._ns.basis, sl), self._ns.weight.detach()[sl].clone(), self._ns.scale[sl].clone()
+                _basis_slice(self._ns.basis, sl),
+                self._ns.weight.detach()[sl].clone(),
+                self._ns.scale[sl].clone(),
             )
         r = int(self._cm.ranks[b])
         cm = ConstraintModel(
@@ -210,7 +214,13 @@ class LearnedConstraints:
             self._cm.features,
         )
         return LearnedConstraints(
-            ns, cm, False, dict(self.config), self._eq10[sl].clone(), self._ns_cost[sl].clone(), self._user_features
+            ns,
+            cm,
+            False,
+            dict(self.config),
+            self._eq10[sl].clone(),
+            self._ns_cost[sl].clone(),
+            self._user_features,
         )
 
     # -- files
@@ -295,11 +305,15 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # pickle/zip errors of many kinds: one clear message
-        raise ValueError(f"{path} is not a readable torch_constraints model file ({type(e).__name__}: {e})") from None
+        raise ValueError(
+            f"{path} is not a readable torch_constraints model file ({type(e).__name__}: {e})"
+        ) from None
     if not isinstance(state, dict) or state.get("format") != _FORMAT_NAME:
         raise ValueError(f"{path} is not a torch_constraints model file")
     if state.get("version") != FORMAT_VERSION:
-        raise ValueError(f"{path} has format version {state.get('version')}; this library reads version {FORMAT_VERSION}")
+        raise ValueError(
+            f"{path} has format version {state.get('version')}; this library reads version {FORMAT_VERSION}"
+        )
     try:
         config = json.loads(state["config"])
         batched = bool(state["batched"])
@@ -307,7 +321,13 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
         if state["has_features"] and features is None:
             raise ValueError(f"{path} holds an Alg. 1 model: pass its features= to load()")
         feats = _wrap_features(features, batched) if state["has_features"] else None
-        cm = ConstraintModel(RBFBasis(c["centres"], c["width"]), list(c["weights"]), c["active"], int(c["row_dim"]), feats)
+        cm = ConstraintModel(
+            RBFBasis(c["centres"], c["width"]),
+            list(c["weights"]),
+            c["active"],
+            int(c["row_dim"]),
+            feats,
+        )
         ns = None
         if state["ns"] is not None:
             n = state["ns"]
@@ -383,7 +403,9 @@ def learn_constraints(
     if X.ndim not in (2, 3):
         raise ValueError(f"X must have shape (N, P) or (B, N, P), got {tuple(X.shape)}")
     if U.ndim != X.ndim:
-        raise ValueError(f"U must have the same number of dimensions as X ({X.ndim}), got shape {tuple(U.shape)}")
+        raise ValueError(
+            f"U must have the same number of dimensions as X ({X.ndim}), got shape {tuple(U.shape)}"
+        )
     batched = X.ndim == 3
     if not batched:
         X, U = X[None], U[None]
@@ -399,14 +421,18 @@ def learn_constraints(
     _check_finite("U", U)
     zero = U.square().sum((-1, -2)) == 0
     if bool(zero.any()):
-        raise ValueError("U is all zero" + (f" for problem(s) {zero.nonzero().flatten().tolist()}" if batched else ""))
+        raise ValueError(
+            "U is all zero" + (f" for problem(s) {zero.nonzero().flatten().tolist()}" if batched else "")
+        )
     _check_basis("ns_basis", ns_basis, N)
     _check_basis("constraint_basis", constraint_basis, N)
     _check_choice("centres", centres, CENTRES)
     _check_choice("objective", objective, OBJECTIVES)
     _check_choice("row_model", row_model, ROW_MODELS)
     _check_choice("solver", solver, SOLVERS)
-    if max_rank is not None and (isinstance(max_rank, bool) or not isinstance(max_rank, (int, np.integer)) or max_rank < 0):
+    if max_rank is not None and (
+        isinstance(max_rank, bool) or not isinstance(max_rank, (int, np.integer)) or max_rank < 0
+    ):
         raise ValueError(f"max_rank must be a non-negative int or None, got {max_rank!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an int, got {type(seed).__name__}")
@@ -416,13 +442,17 @@ def learn_constraints(
         if not batched:
             U_ns = U_ns[None]
         if U_ns.shape != U.shape:
-            raise ValueError(f"null_space_component must have the shape of U {tuple(U.shape)}, got {tuple(U_ns.shape)}")
+            raise ValueError(
+                f"null_space_component must have the shape of U {tuple(U.shape)}, got {tuple(U_ns.shape)}"
+            )
         _check_finite("null_space_component", U_ns)
     phi = _wrap_features(features, batched)
     if phi is not None:
         Phi = phi(X[:, :1])
         if Phi.shape[-1] != Q:
-            raise ValueError(f"features must give candidate rows with Q={Q} columns, got {tuple(Phi.shape[2:])}")
+            raise ValueError(
+                f"features must give candidate rows with Q={Q} columns, got {tuple(Phi.shape[2:])}"
+            )
 
     writer = None
     if log_dir is not None:
@@ -469,4 +499,3 @@ def _log_info(writer, info: TrainInfo) -> None:
         v = info.eq10[:, s]
         if bool(torch.isfinite(v).all()):
             writer.add_scalar("rank/eq10", float(v.mean()), s)
-

@@ -55,15 +55,27 @@ def kmeans_centres(X: Tensor, M: int, seed: int = 0, iters: int = 50) -> Tensor:
         centres ``(B, M, P)``.
     """
     B, N, P = X.shape
+    # Uniform draws shared by all problems, mapped through each problem's own k-means++
+    # distribution: a problem's centres do not depend on the other problems in the batch.
     gen = torch.Generator(device="cpu").manual_seed(seed)
-    idx = torch.randint(N, (B,), generator=gen)
-    C = X[torch.arange(B), idx][:, None, :]  # (B, 1, P)
+    draws = torch.rand(M, generator=gen, dtype=torch.float64).to(X.device)
+    ar = torch.arange(B, device=X.device)
+
+    def pick(w: Tensor, u: Tensor) -> Tensor:
+        c = torch.cumsum(w.double(), -1)
+        c = torch.where(
+            c[:, -1:] > 0,
+            c / c[:, -1:].clamp_min(1e-300),
+            torch.linspace(1 / N, 1, N, dtype=torch.float64, device=X.device).expand(B, N),
+        )
+        return torch.searchsorted(c, u.expand(B, 1).contiguous()).clamp_max(N - 1).squeeze(-1)
+
+    first = pick(X.new_ones(B, N), draws[0])
+    C = X[ar, first][:, None, :]  # (B, 1, P)
     d2 = ((X - C) ** 2).sum(-1)  # (B, N)
-    for _ in range(1, M):
-        w = d2.clamp_min(0).double().cpu()
-        w = torch.where(w.sum(-1, keepdim=True) > 0, w, torch.ones_like(w))
-        nxt = torch.multinomial(w, 1, generator=gen).squeeze(-1).to(X.device)
-        c = X[torch.arange(B, device=X.device), nxt][:, None, :]
+    for m in range(1, M):
+        nxt = pick(d2.clamp_min(0), draws[m])
+        c = X[ar, nxt][:, None, :]
         C = torch.cat([C, c], dim=1)
         d2 = torch.minimum(d2, ((X - c) ** 2).sum(-1))
     for _ in range(iters):
@@ -162,4 +174,3 @@ class RBFBasis(nn.Module):
 def perfect_powers(P: int, sizes: tuple[int, ...]) -> tuple[int, ...]:
     """The subset of candidate basis sizes usable on a grid in ``P`` dimensions."""
     return tuple(m for m in sizes if round(m ** (1.0 / P)) ** P == m) or sizes
-

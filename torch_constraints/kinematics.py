@@ -81,13 +81,9 @@ def _load_urdf(text: str, what: str) -> yourdfpy.URDF:
         for sub in ("parent", "child"):
             s = el.find(sub)
             if s is None or not s.get("link"):
-                raise ValueError(
-                    f"malformed URDF ({what}): joint '{el.get('name')}' lacks <{sub} link=...>"
-                )
+                raise ValueError(f"malformed URDF ({what}): joint '{el.get('name')}' lacks <{sub} link=...>")
     try:
-        model = yourdfpy.URDF.load(
-            io.BytesIO(text.encode()), build_scene_graph=False, load_meshes=False
-        )
+        model = yourdfpy.URDF.load(io.BytesIO(text.encode()), build_scene_graph=False, load_meshes=False)
     except Exception as e:  # yourdfpy raises assorted errors (AttributeError, KeyError...)
         raise ValueError(f"malformed URDF ({what}): yourdfpy could not parse it: {e}") from e
     if not model.validate():
@@ -107,13 +103,9 @@ def _load_urdf(text: str, what: str) -> yourdfpy.URDF:
     for j in robot.joints:
         for end in (j.parent, j.child):
             if end not in link_names:
-                raise ValueError(
-                    f"invalid URDF ({what}): joint '{j.name}' refers to unknown link '{end}'"
-                )
+                raise ValueError(f"invalid URDF ({what}): joint '{j.name}' refers to unknown link '{end}'")
         if j.child in parent_of:
-            raise ValueError(
-                f"invalid URDF ({what}): link '{j.child}' is the child of several joints"
-            )
+            raise ValueError(f"invalid URDF ({what}): link '{j.child}' is the child of several joints")
         parent_of[j.child] = j.parent
         if j.type not in _SUPPORTED_JOINT_TYPES:
             raise ValueError(
@@ -124,9 +116,7 @@ def _load_urdf(text: str, what: str) -> yourdfpy.URDF:
             raise ValueError(f"invalid URDF ({what}): joint '{j.name}' has a zero axis")
     roots = [n for n in link_names if n not in parent_of]
     if len(roots) != 1:
-        raise ValueError(
-            f"invalid URDF ({what}): the links must form one tree, found roots {roots}"
-        )
+        raise ValueError(f"invalid URDF ({what}): the links must form one tree, found roots {roots}")
     # Every link must hang below the root (this also excludes cycles).
     children: dict[str, list[str]] = {}
     for c, p in parent_of.items():
@@ -152,9 +142,7 @@ def _load_urdf(text: str, what: str) -> yourdfpy.URDF:
     return yourdfpy.URDF(robot=robot, build_scene_graph=True, load_meshes=False)
 
 
-def _build_pk_chain(
-    text: str, model: yourdfpy.URDF, dtype: torch.dtype, device: torch.device
-) -> pk.Chain:
+def _build_pk_chain(text: str, model: yourdfpy.URDF, dtype: torch.dtype, device: torch.device) -> pk.Chain:
     """Build a pytorch-kinematics chain whose offsets and axes are yourdfpy's float64 ones."""
     try:
         chain = pk.build_chain_from_urdf(text)
@@ -239,9 +227,7 @@ class KinematicChain:
         q_fixed = dict(q_fixed or {})
         for name in q_fixed:
             if name not in actuated or name in joints:
-                raise ValueError(
-                    f"q_fixed names '{name}', which is not an actuated joint outside `joints`"
-                )
+                raise ValueError(f"q_fixed names '{name}', which is not an actuated joint outside `joints`")
         self._joint_names = joints
 
         self._pk = _build_pk_chain(text, self.urdf, dtype, self.device)
@@ -320,8 +306,7 @@ class KinematicChain:
             q = q.unsqueeze(0)
         if q.ndim != 2 or q.shape[1] != self.n_joints:
             raise ValueError(
-                f"q must have shape (N, {self.n_joints}) or ({self.n_joints},), "
-                f"got {tuple(q.shape)}"
+                f"q must have shape (N, {self.n_joints}) or ({self.n_joints},), got {tuple(q.shape)}"
             )
         return q
 
@@ -439,9 +424,7 @@ class KinematicChain:
         return torch.stack([J[:, 0], J[:, 2], -J[:, 4]], dim=1)
 
 
-def planar_task(
-    chain: KinematicChain, q, end_link: str | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
+def planar_task(chain: KinematicChain, q, end_link: str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``(r, J)``: planar task coordinates (N, 3) = (x, z, psi) and their Jacobian (N, 3, D).
 
     Same as :meth:`KinematicChain.planar_task`.

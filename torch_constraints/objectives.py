@@ -53,7 +53,9 @@ def row_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:
     G = A @ A.transpose(-1, -2)
     tr = G.diagonal(dim1=-2, dim2=-1).sum(-1)
     eye = torch.eye(G.shape[-1], dtype=A.dtype, device=A.device)
-    delta = rcond * tr.clamp_min(torch.finfo(A.dtype).tiny)
+    # A = 0 has P = 0: any positive shift gives that exactly (and keeps G invertible).
+    d = rcond * tr
+    delta = torch.where(d > torch.finfo(A.dtype).tiny, d, torch.ones_like(tr))
     G = G + delta[..., None, None] * eye
     return A.transpose(-1, -2) @ torch.linalg.solve(G, A)
 

@@ -297,14 +297,14 @@ def lbfgs(
                 line_search_fn="strong_wolfe",
             )
 
-            def closure(sub=sub, W=W, scale=scale):
+            def closure(sub=sub, W=W, scale=scale, opt=opt):
                 opt.zero_grad()
                 loss = sub.cost(W).sum() * scale
                 loss.backward()
                 return loss
 
             opt.step(closure)
-            n_it += opt.state[opt._params[0]].get("n_iter", 0)
+            n_it += opt.state[W].get("n_iter", 0)
             with torch.no_grad():
                 c = float(sub.cost(W))
             hist.append(c)

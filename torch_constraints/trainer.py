@@ -100,7 +100,7 @@ class Trainer:
         max_rank: int | None = None,
         objective: str = "eq10",
         row_model: str = "auto",
-        row_ridge: float = 1e-4,
+        row_ridge: float = 0.0,
         solver: str = "lm",
         ns_restarts: int = 3,
         row_restarts: int = 4,
@@ -162,7 +162,8 @@ class Trainer:
         G = G + reg[:, None, None] * torch.eye(M, dtype=G.dtype, device=G.device)
         Wt = torch.linalg.solve(G[:, None], bw.transpose(1, 2)[:, None] @ Tg)  # (B, 1+Q', M, Q)
         W_ls = Wt[:, 0]
-        noise = torch.randn(B, R, M, Q, generator=gen, dtype=Un.dtype).to(Un.device)
+        # One perturbation pattern for all problems: results do not depend on the batch.
+        noise = torch.randn(R, M, Q, generator=gen, dtype=Un.dtype).to(Un.device).expand(B, R, M, Q).clone()
         noise[:, 0] = 0
         spread = W_ls.std(dim=(1, 2), keepdim=True).clamp_min(1e-3)[:, None]
         perturbed = W_ls[:, None] + 0.5 * spread * noise
@@ -213,10 +214,13 @@ class Trainer:
         vr = rep(rep(va, C), R)
         score = torch.nan_to_num((r.square() * vr).sum(-1) / vr.sum(-1).clamp_min(1), nan=math.inf)
         energy = ((rep(beta, R) @ W).square().sum(-1) * rep(trc, R)).sum(-1).view(B, C * R)
-        collapsed = energy < 0.25 * energy.amax(1, keepdim=True)
+        collapsed = energy < 0.25 * energy.median(1, keepdim=True).values
         score = score.view(B, C * R)
         score = torch.where(collapsed & ~collapsed.all(1, keepdim=True), math.inf, score)
-        best = score.argmin(1)
+        # Near-ties (e.g. u = pi, where every projection start fits eq. (6) exactly) go to the
+        # fit that explains most of u: no task structure is invented that the data do not need.
+        near = score <= score.amin(1, keepdim=True) * 1.01 + 1e-12
+        best = torch.where(near, energy, -math.inf).argmax(1)
         ar = torch.arange(B, device=X.device)
         W_best = W.view(B, C * R, M, Q)[ar, best]
         basis = RBFBasis(base.centres, base.width * factors[best // R])
@@ -255,7 +259,7 @@ class Trainer:
             cands.extend(eye[r].expand(B, R) for r in range(R))
         gen = torch.Generator().manual_seed(self.seed + 2 + prev.shape[-2])
         for _ in range(n_random):
-            v = torch.randn(B, R, generator=gen, dtype=Uns.dtype).to(Uns.device)
+            v = torch.randn(R, generator=gen, dtype=Uns.dtype).to(Uns.device).expand(B, R)
             cands.append(v / v.norm(dim=-1, keepdim=True))
         return torch.stack(cands, dim=1)
 
@@ -361,7 +365,7 @@ class Trainer:
             from tqdm.auto import tqdm
 
             steps = tqdm(steps, desc="rank", leave=False)
-        for s in steps:
+        for _ in steps:
             if not bool(growing.any()):
                 break
             W_s, kind = self._fit_row(X, basis_c, Uns, Uts, prev, Phi, R)
@@ -378,9 +382,7 @@ class Trainer:
             prev = torch.cat([prev, lam[..., None, :]], dim=-2)
         S_fit = len(weights)
         active = (
-            torch.stack(active_cols, 1)
-            if S_fit
-            else torch.zeros(B, 0, dtype=torch.bool, device=U.device)
+            torch.stack(active_cols, 1) if S_fit else torch.zeros(B, 0, dtype=torch.bool, device=U.device)
         )
         eq10 = torch.full((B, S_max + 1), math.nan, dtype=U.dtype, device=U.device)
         eq10[:, : S_fit + 1] = torch.stack(E, 1)

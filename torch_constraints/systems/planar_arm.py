@@ -149,9 +149,7 @@ class PlanarArm:
         self.dt = float(dt)
         kw = dict(dtype=dtype, device=self.device)
         self.L = torch.eye(3, **kw) if L is None else torch.as_tensor(L, **kw)
-        self.q_comfort = (
-            torch.zeros(3, **kw) if q_comfort is None else torch.as_tensor(q_comfort, **kw)
-        )
+        self.q_comfort = torch.zeros(3, **kw) if q_comfort is None else torch.as_tensor(q_comfort, **kw)
 
     # -------------------------------------------------------------- ground truth
     def task(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

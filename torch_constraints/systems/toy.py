@@ -85,7 +85,7 @@ def generate(
         raise ValueError(f"constraint must be 'constant' or 'state_dependent', got {constraint!r}")
     g = torch.Generator().manual_seed(seed)
     B, N = trials, n_points
-    X = (2 * torch.rand(B, N, 2, generator=g, dtype=dtype) - 1)
+    X = 2 * torch.rand(B, N, 2, generator=g, dtype=dtype) - 1
     if theta is None:
         theta = math.pi * torch.rand(B, generator=g, dtype=dtype)
     else:
