@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, evaluate, fmt, machine, warm_up, write
+from _common import Timer, evaluate, fmt, g, machine, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
@@ -49,7 +49,8 @@ def main(argv=None) -> None:
         ("limit_cycle", {"solver": "lbfgs"}, "solver = LBFGS"),
     ]
     for i, (policy, options, label) in enumerate(configs):
-        trials = args.trials if i < 3 else min(args.trials, 50)
+        # LBFGS solves one problem at a time (see the README): 10 trials keep this script short.
+        trials = args.trials if i < 3 else min(args.trials, 10 if options.get("solver") == "lbfgs" else 50)
         errors, ok, seconds = run(
             policy, trials, seed=10 * i if i >= 3 else toy.POLICIES.index(policy), **options
         )
@@ -62,6 +63,20 @@ def main(argv=None) -> None:
         rows.append(
             f"| {policy} | {label} | {fmt(errors['NNCE'])} | {paper[0]} | {fmt(errors['NPPE'])} | {paper[1]} "
             f"| {fmt(errors['NPOE'])} | {paper[2]} | {ok:.0%} | {seconds / trials * 1e3:.1f} |"
+        )
+    # The same code on a state-dependent constraint: a(x) at the angle pi/3 + 0.6 x1 + 0.4 x2.
+    sd_rows = []
+    for ns in (16, 36, "auto"):
+        train = toy.generate("linear", 500, trials=20, seed=21, constraint="state_dependent")
+        test = toy.generate("linear", 500, trials=20, seed=22, constraint="state_dependent")
+        with Timer() as t:
+            model = tc.learn_constraints(train.X, train.U, ns_basis=ns)
+        e = evaluate(model, test)
+        ok = (model.ranks == 1).float().mean().item()
+        print(f"state-dependent ns_basis={ns}: NPPE median {g(e['NPPE'].median())}, rank ok {ok:.0%}")
+        sd_rows.append(
+            f"| {ns} | {g(e['NPPE'].median())} | {g(e['NPPE'].max())} | {g(e['NNCE'].median())} "
+            f"| {ok:.0%} | {t.seconds:.1f} |"
         )
     text = f"""# Table I — toy example (§IV-A)
 
@@ -78,6 +93,16 @@ Levenberg–Marquardt. Made by `python experiments/table1.py` ({machine()}).
 The three paper-setting rows ({n_trials} trials) took **{total:.2f} s** in all (batched: the
 trials of a policy are one call), correct rank in **{sum(all_ok) / len(all_ok):.1%}** of them.
 "ms / trial" is the wall time of the batched call divided by the number of trials.
+
+## A state-dependent constraint, same code
+
+2-D data (500 training, 500 test points, 20 trials) whose constraint direction turns with the
+state, a(x) at the angle π/3 + 0.6 x₁ + 0.4 x₂, with the paper's linear null-space policy.
+Errors **absolute** (not ×10⁻²); `constraint_basis=16`, the row model chosen by held-out eq. (10).
+
+| ns_basis | NPPE median | NPPE max | NNCE median | correct rank | seconds (20 trials) |
+|---|---|---|---|---|---|
+{chr(10).join(sd_rows)}
 """
     write("table1.md", text)
 

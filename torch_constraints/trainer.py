@@ -24,7 +24,7 @@ __all__ = ["Trainer", "TrainInfo"]
 AUTO_GRID_SIZES = (16, 25, 36, 49, 64)
 AUTO_KMEANS_SIZES = (10, 20, 50, 100)
 # Width factors (times the mean distance between centres) tried by ``ns_width="auto"``.
-NS_WIDTHS = (0.35, 0.5, 0.7, 1.0, 1.4)
+NS_WIDTHS = (0.35, 0.7, 1.4, 2.8)
 
 
 @dataclass
@@ -82,6 +82,8 @@ class Trainer:
         row_model: ``"auto"`` picks, per row and problem, a constant or a state-dependent row by
             held-out eq. (10); ``"constant"`` or ``"rbf"`` force one.
         row_ridge: weight of the penalty pulling state-dependent angles towards a constant.
+        row_select_ratio: with ``row_model="auto"`` a state-dependent row is taken only if its
+            held-out eq. (10) is below this fraction of the constant row's.
         solver: ``"lm"`` (batched Levenberg–Marquardt, default) or ``"lbfgs"``.
         ns_restarts, row_restarts: starts per optimisation (the best is kept).
         rank_rel_tol, rank_abs_tol: a row is kept only if it lowers eq. (10) by more than
@@ -101,8 +103,9 @@ class Trainer:
         objective: str = "eq10",
         row_model: str = "auto",
         row_ridge: float = 0.0,
+        row_select_ratio: float = 1e-3,
         solver: str = "lm",
-        ns_restarts: int = 3,
+        ns_restarts: int = 2,
         row_restarts: int = 4,
         rank_rel_tol: float = 1e-2,
         rank_abs_tol: float = 1e-7,
@@ -120,6 +123,7 @@ class Trainer:
         self.objective = objective
         self.row_model = row_model
         self.row_ridge = row_ridge
+        self.row_select_ratio = row_select_ratio
         self.solver = solver
         self.ns_restarts = ns_restarts
         self.row_restarts = row_restarts
@@ -219,8 +223,9 @@ class Trainer:
         score = torch.where(collapsed & ~collapsed.all(1, keepdim=True), math.inf, score)
         # Near-ties (e.g. u = pi, where every projection start fits eq. (6) exactly) go to the
         # fit that explains most of u: no task structure is invented that the data do not need.
-        near = score <= score.amin(1, keepdim=True) * 1.01 + 1e-12
+        near = score <= score.amin(1, keepdim=True) * 1.001 + 1e-12
         best = torch.where(near, energy, -math.inf).argmax(1)
+        self._chosen = best
         ar = torch.arange(B, device=X.device)
         W_best = W.view(B, C * R, M, Q)[ar, best]
         basis = RBFBasis(base.centres, base.width * factors[best // R])
@@ -307,8 +312,11 @@ class Trainer:
         W_rt, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_ct.expand(B, M, K).clone(), tr, ridge)
         e_c = self._row_cost(ones, W_ct, Uns, Uts, prev, Phi, va)
         e_r = self._row_cost(beta, W_rt, Uns, Uts, prev, Phi, va)
-        # Prefer the constant row unless the state-dependent one is clearly better held-out.
-        use_rbf = e_r < 0.5 * e_c
+        # Prefer the constant row unless the state-dependent one removes nearly all of its
+        # held-out eq. (10) residual. Smooth errors of u_ns are followed by an RBF row and
+        # generalise to held-out points, so a mild gain is no evidence: measured ratios
+        # e_r / e_c were >= 0.012 for constant toy constraints, ~1e-6 for state-dependent ones.
+        use_rbf = e_r < self.row_select_ratio * e_c
         if bool(use_rbf.any()):
             W_r, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_rt, None, ridge)
             W_const = torch.where(use_rbf[:, None, None], W_r, W_const)
