@@ -52,7 +52,9 @@ def main() -> None:
         lines.append(
             f"| single Table I trial, {policy} (median of 10) | {statistics.median(singles[policy]):.3f} s |"
         )
-    lines.append(f"| single Table I trial, all policies (median of 30) | {statistics.median(all_single):.3f} s |")
+    lines.append(
+        f"| single Table I trial, all policies (median of 30) | {statistics.median(all_single):.3f} s |"
+    )
     for policy in toy.POLICIES:
         lines.append(f"| Table I, {policy}: 50 trials in one batched call | {table1[policy]:.2f} s |")
     lines.append(f"| **Table I, all 150 trials** | **{total:.2f} s** |")

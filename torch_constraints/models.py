@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from .basis import RBFBasis
 from .objectives import eq6_residual, row_space_projector
-from .spherical import angles_to_unit, complement_unit
+from .spherical import angles_to_unit, angles_to_unit_jacobian, complement_unit, last_row
 
 __all__ = [
     "NullSpaceComponent",
@@ -25,6 +25,18 @@ __all__ = [
 ]
 
 OBJECTIVES = ("eq10", "eq8", "eq12")
+
+
+def append_row(prev: Tensor, theta: Tensor) -> Tensor:
+    """Rows ``(B, N, s, R)``: ``prev (B, N, s-1, R)`` and the new unit row of angles ``theta``
+    (eq. 13) inside their orthogonal complement; when that complement is 1-D the row is
+    determined and ``theta`` is ignored."""
+    R = prev.shape[-1]
+    if prev.shape[-2] == R - 1:
+        lam = last_row(prev)
+    else:
+        lam = complement_unit(angles_to_unit(theta), prev)
+    return torch.cat([prev, lam[..., None, :]], dim=-2)
 
 
 class NullSpaceComponent(nn.Module):
@@ -99,9 +111,7 @@ class RowResidual:
 
     def rows(self, z: Tensor, sl: slice) -> Tensor:
         """All rows ``(B, n, s, R)`` at the points ``sl`` for angles ``z (B, n, R-1)``."""
-        prev = self.prev[:, sl]
-        lam = complement_unit(angles_to_unit(z), prev)
-        return torch.cat([prev, lam[..., None, :]], dim=-2)
+        return append_row(self.prev[:, sl], z)
 
     def __call__(self, z: Tensor, sl: slice) -> Tensor:
         Lam = self.rows(z, sl)
@@ -117,6 +127,45 @@ class RowResidual:
         if self.objective == "eq10":
             return torch.cat([Pns, ts - Pts], dim=-1)
         return Pns
+
+    @property
+    def linearize(self):
+        """Closed-form ``(r, dr/dtheta)`` for Alg. 2 rows (no ``Phi``); ``None`` (forward-mode
+        products are used) for Alg. 1."""
+        if self.Phi is not None:
+            return None
+        return self._linearize
+
+    def _linearize(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
+        prev, ns, ts = self.prev[:, sl], self.U_ns[:, sl], self.U_ts[:, sl]
+        R = prev.shape[-1]
+        Lam = append_row(prev, z)
+        lam = Lam[..., -1, :]
+        Pns = torch.einsum("bnsq,bns->bnq", Lam, torch.einsum("bnsq,bnq->bns", Lam, ns))
+        Pts = torch.einsum("bnsq,bns->bnq", Lam, torch.einsum("bnsq,bnq->bns", Lam, ts))
+        r = torch.cat([Pns, ts - Pts], -1) if self.objective == "eq10" else Pns
+        K = z.shape[-1]
+        if prev.shape[-2] == R - 1:  # determined row: no dependence on theta
+            return r, r.new_zeros(*r.shape, K)
+        # lam = p/|p|, p = Pp a(theta): d lam = (Pp - lam lam^T) (da/dtheta) / |p|.
+        a = angles_to_unit(z)
+        eye = torch.eye(R, dtype=z.dtype, device=z.device)
+        Pp = eye - prev.transpose(-1, -2) @ prev
+        p_norm = torch.einsum("bnij,bnj->bni", Pp, a).norm(dim=-1).clamp_min(torch.finfo(z.dtype).eps)
+        dlam = (Pp - lam[..., :, None] * lam[..., None, :]) @ angles_to_unit_jacobian(z)
+        dlam = dlam / p_norm[..., None, None]  # (B, n, R, K)
+
+        def d_proj(v):  # d (lam (lam . v)) / d theta, (B, n, R, K)
+            lv = (lam * v).sum(-1)
+            return (
+                dlam * lv[..., None, None]
+                + lam[..., :, None] * torch.einsum("bnrk,bnr->bnk", dlam, v)[..., None, :]
+            )
+
+        G = d_proj(ns)
+        if self.objective == "eq10":
+            G = torch.cat([G, -d_proj(ts)], -2)
+        return r, G
 
     def subset(self, idx: Tensor) -> RowResidual:
         return RowResidual(
@@ -172,8 +221,7 @@ class ConstraintModel(nn.Module):
         beta = self.basis(X) if len(self.weights) else None
         rows = X.new_zeros(B, N, 0, self.row_dim)
         for W in self.weights:
-            lam = complement_unit(angles_to_unit(beta @ W), rows)
-            rows = torch.cat([rows, lam[..., None, :]], dim=-2)
+            rows = append_row(rows, beta @ W)
         return rows * self.active[:, None, :, None].to(rows.dtype)
 
     def constraint(self, X: Tensor) -> Tensor:

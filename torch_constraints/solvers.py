@@ -136,8 +136,9 @@ class BasisLeastSquares:
         """Residuals ``(B, n, L)`` and ``G = dr/dz (B, n, L, K)``: analytic when the residual
         provides ``linearize``, else by ``K`` forward-mode products (``r_n`` depends on ``z_n``
         only, so one tangent per coordinate of ``z`` gives a column of every ``G_n``)."""
-        if hasattr(self.residual, "linearize"):
-            return self.residual.linearize(z, sl)
+        lin = getattr(self.residual, "linearize", None)
+        if lin is not None:
+            return lin(z, sl)
         if self.K == 0:
             r = self.residual(z, sl)
             return r, r.new_zeros(*r.shape, 0)

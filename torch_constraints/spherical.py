@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["angles_to_unit", "unit_to_angles", "complement_unit"]
+__all__ = ["angles_to_unit", "angles_to_unit_jacobian", "unit_to_angles", "complement_unit", "last_row"]
 
 
 def angles_to_unit(theta: Tensor) -> Tensor:
@@ -22,6 +22,34 @@ def angles_to_unit(theta: Tensor) -> Tensor:
     sin_prod = torch.cat([ones, torch.cumprod(torch.sin(theta), dim=-1)], dim=-1)  # (..., Q)
     cos_tail = torch.cat([torch.cos(theta), ones], dim=-1)
     return sin_prod * cos_tail
+
+
+def angles_to_unit_jacobian(theta: Tensor) -> Tensor:
+    """``d a / d theta (..., Q, Q-1)`` of eq. (13), in closed form.
+
+    ``d a_j / d theta_k`` is ``0`` for ``k > j``, ``-prod_{q<j} sin theta_q sin theta_j`` for
+    ``k = j`` and ``prod_{q<j, q!=k} sin theta_q cos theta_k cos theta_j`` for ``k < j``
+    (``cos theta_Q := 1``); the last is a cumulative product with ``sin theta_k`` swapped for
+    ``cos theta_k``, so no division by a vanishing sine is needed.
+    """
+    K = theta.shape[-1]
+    s, c = torch.sin(theta), torch.cos(theta)
+    ones = theta.new_ones(*theta.shape[:-1], 1)
+    eye = torch.eye(K, dtype=torch.bool, device=theta.device)
+    # Row k: the sines with the k-th replaced by its cosine; cumulative products along q.
+    swapped = torch.where(
+        eye, c[..., None, :].expand(*theta.shape, K), s[..., None, :].expand(*theta.shape, K)
+    )
+    cp = torch.cat([ones[..., None].expand(*theta.shape, 1), torch.cumprod(swapped, -1)], -1)  # (..., K, Q)
+    cos_tail = torch.cat([c, ones], -1)  # (..., Q)
+    lower = cp * cos_tail[..., None, :]  # entry [k, j] = d a_j / d theta_k for j > k
+    S = torch.cat([ones, torch.cumprod(s, -1)], -1)  # (..., Q): prod_{q<j} sin theta_q
+    diag = -S[..., :K] * s  # (..., K)
+    j = torch.arange(K + 1, device=theta.device)
+    k = torch.arange(K, device=theta.device)[:, None]
+    Jt = torch.where(j > k, lower, torch.zeros_like(lower))
+    Jt = torch.where(j == k, diag[..., :, None].expand_as(Jt), Jt)
+    return Jt.transpose(-1, -2)
 
 
 def unit_to_angles(a: Tensor) -> Tensor:
@@ -52,3 +80,15 @@ def complement_unit(v: Tensor, rows: Tensor | None, eps: float | None = None) ->
         v = v - torch.einsum("...sr,...s->...r", rows, torch.einsum("...sr,...r->...s", rows, v))
     eps = eps if eps is not None else torch.finfo(v.dtype).eps
     return v / (v.square().sum(-1, keepdim=True) + eps**2).sqrt()
+
+
+def last_row(rows: Tensor) -> Tensor:
+    """The unit vector ``(..., R)`` spanning the 1-D complement of ``R - 1`` orthonormal
+    ``rows (..., R-1, R)``: the projection of the coordinate axis that projects longest (so it
+    is never degenerate). The last row of a full-rank constraint needs no parameters."""
+    R = rows.shape[-1]
+    eye = torch.eye(R, dtype=rows.dtype, device=rows.device)
+    Pp = eye - rows.transpose(-1, -2) @ rows  # (..., R, R), symmetric
+    k = Pp.diagonal(dim1=-2, dim2=-1).argmax(-1, keepdim=True)  # longest projected axis
+    v = torch.gather(Pp, -1, k[..., None].expand(*Pp.shape[:-1], 1)).squeeze(-1)
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(v.dtype).tiny)

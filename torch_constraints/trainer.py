@@ -14,9 +14,9 @@ import torch
 from torch import Tensor
 
 from .basis import RBFBasis
-from .models import ConstraintModel, NullSpaceComponent, NullSpaceResidual, RowResidual
+from .models import ConstraintModel, NullSpaceComponent, NullSpaceResidual, RowResidual, append_row
 from .solvers import BasisLeastSquares, solve
-from .spherical import angles_to_unit, complement_unit, unit_to_angles
+from .spherical import unit_to_angles
 
 __all__ = ["Trainer", "TrainInfo"]
 
@@ -89,6 +89,7 @@ class Trainer:
         rank_rel_tol, rank_abs_tol: a row is kept only if it lowers eq. (10) by more than
             ``rank_rel_tol`` of its current value *and* ``rank_abs_tol`` of ``sum ||u||^2``.
         max_iter: iteration bound of every solve.
+        select_iter: iteration bound of the step-1 fits that only rank candidates.
         seed: seeds k-means, restarts and the validation split.
         progress: show a tqdm bar over the rank steps.
     """
@@ -111,6 +112,7 @@ class Trainer:
         rank_abs_tol: float = 1e-7,
         val_frac: float = 0.2,
         max_iter: int = 100,
+        select_iter: int = 30,
         seed: int = 0,
         progress: bool = False,
         writer=None,
@@ -131,6 +133,7 @@ class Trainer:
         self.rank_abs_tol = rank_abs_tol
         self.val_frac = val_frac
         self.max_iter = max_iter
+        self.select_iter = select_iter
         self.seed = seed
         self.progress = progress
         self.writer = writer
@@ -173,7 +176,7 @@ class Trainer:
         perturbed = W_ls[:, None] + 0.5 * spread * noise
         return W_ls, torch.cat([perturbed, Wt[:, 1:]], dim=1)
 
-    def _ns_solve(self, beta: Tensor, Un: Tensor, W0: Tensor, weight: Tensor | None):
+    def _ns_solve(self, beta: Tensor, Un: Tensor, W0: Tensor, weight: Tensor | None, max_iter=None):
         """Eq. (6) by the chosen solver for ``B`` problems from ``W0 (B, M, Q)``.
 
         The solve runs in whitened features ``beta T`` (``T = V S^-1`` from the SVD of the
@@ -182,7 +185,7 @@ class Trainer:
         """
         T, Tinv = _whitening(beta, weight)
         prob = BasisLeastSquares(beta @ T, NullSpaceResidual(Un), Un.shape[-1], weight)
-        W, info = solve(prob, Tinv @ W0, self.solver, max_iter=self.max_iter)
+        W, info = solve(prob, Tinv @ W0, self.solver, max_iter=max_iter or self.max_iter)
         return T @ W, info
 
     def _step1(self, X: Tensor, Un: Tensor, M: int):
@@ -213,7 +216,10 @@ class Trainer:
         beta = cand(Xc)  # (B*C, N, M)
         _, W0 = self._ns_starts(beta, Uc, trc, R)
         R = W0.shape[1]
-        W, _ = self._ns_solve(rep(beta, R), rep(Uc, R), W0.reshape(B * C * R, M, Q), rep(trc, R))
+        # Ranking the candidates needs no tight convergence: the winner is polished below.
+        W, _ = self._ns_solve(
+            rep(beta, R), rep(Uc, R), W0.reshape(B * C * R, M, Q), rep(trc, R), self.select_iter
+        )
         r = NullSpaceResidual(rep(Uc, R))(rep(beta, R) @ W, slice(None))[..., 0]
         vr = rep(rep(va, C), R)
         score = torch.nan_to_num((r.square() * vr).sum(-1) / vr.sum(-1).clamp_min(1), nan=math.inf)
@@ -291,14 +297,16 @@ class Trainer:
         candidates; returns weights ``(B, M, R-1)`` and the kind chosen ``(B,)``."""
         B, N, _ = Uns.shape
         K = R - 1
+        M = basis_c.num_basis
+        kind = torch.zeros(B, dtype=torch.long, device=Uns.device)
+        if prev.shape[-2] == R - 1:  # the last row is determined: nothing to fit
+            return Uns.new_zeros(B, M, K), kind
         ones = Uns.new_ones(B, N, 1)
         dirs = self._const_inits(Uns, Uts, prev, Phi, R, self.row_restarts)  # (B, C, R)
         C = dirs.shape[1]
         # Starts inside the complement of the earlier rows (their mean over points).
         th0 = unit_to_angles(dirs).reshape(B * C, 1, K)
         W_c, _ = self._row_solve(ones, Uns, Uts, prev, Phi, th0, None, 0.0)
-        M = basis_c.num_basis
-        kind = torch.zeros(B, dtype=torch.long, device=Uns.device)
         W_const = W_c.expand(B, M, K).clone()
         if M == 1 or self.row_model == "constant" or K == 0:
             return W_const, kind
@@ -386,8 +394,7 @@ class Trainer:
             active_cols.append(keep)
             kinds.append(kind)
             E.append(E_s)
-            lam = complement_unit(angles_to_unit(beta_c @ W_s), prev)
-            prev = torch.cat([prev, lam[..., None, :]], dim=-2)
+            prev = append_row(prev, beta_c @ W_s)
         S_fit = len(weights)
         active = (
             torch.stack(active_cols, 1) if S_fit else torch.zeros(B, 0, dtype=torch.bool, device=U.device)

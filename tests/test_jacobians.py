@@ -1,0 +1,48 @@
+"""Closed-form Jacobians used by the solvers equal forward-mode autodiff."""
+
+import pytest
+import torch
+
+from torch_constraints.models import NullSpaceResidual, RowResidual
+from torch_constraints.spherical import angles_to_unit, angles_to_unit_jacobian
+
+DT = torch.float64
+
+
+def _jvp_jacobian(fn, z):
+    cols = []
+    for k in range(z.shape[-1]):
+        e = torch.zeros_like(z)
+        e[..., k] = 1
+        cols.append(torch.func.jvp(fn, (z,), (e,))[1])
+    return torch.stack(cols, -1)
+
+
+@pytest.mark.parametrize("K", [1, 2, 3, 5])
+def test_spherical_jacobian(K):
+    theta = torch.randn(4, 6, K, dtype=DT, generator=torch.Generator().manual_seed(K))
+    assert torch.allclose(angles_to_unit_jacobian(theta), _jvp_jacobian(angles_to_unit, theta), atol=1e-13)
+
+
+@pytest.mark.parametrize("R,s", [(2, 0), (3, 0), (3, 1), (4, 2), (5, 1)])
+@pytest.mark.parametrize("objective", ["eq10", "eq8"])
+def test_row_residual_jacobian(R, s, objective):
+    g = torch.Generator().manual_seed(10 * R + s)
+    B, N = 2, 9
+    prev = torch.linalg.qr(torch.randn(B, N, R, R, dtype=DT, generator=g))[0][..., :s].transpose(-1, -2)
+    ns, ts = torch.randn(B, N, R, dtype=DT, generator=g), torch.randn(B, N, R, dtype=DT, generator=g)
+    z = torch.randn(B, N, R - 1, dtype=DT, generator=g)
+    res = RowResidual(prev, ns, ts, None, objective)
+    r, G = res.linearize(z, slice(None))
+    assert torch.allclose(r, res(z, slice(None)), atol=1e-14)
+    assert torch.allclose(G, _jvp_jacobian(lambda zz: res(zz, slice(None)), z), atol=1e-12)
+
+
+def test_null_space_residual_jacobian():
+    g = torch.Generator().manual_seed(3)
+    U = torch.randn(2, 11, 3, dtype=DT, generator=g)
+    z = torch.randn(2, 11, 3, dtype=DT, generator=g)
+    res = NullSpaceResidual(U)
+    r, G = res.linearize(z, slice(None))
+    assert torch.allclose(r, res(z, slice(None)), atol=1e-14)
+    assert torch.allclose(G, _jvp_jacobian(lambda zz: res(zz, slice(None)), z), atol=1e-12)
