@@ -71,7 +71,7 @@ def main(argv=None) -> None:
 
     def rows(runs, labels):
         out = []
-        for lab, r in zip(labels, runs):
+        for lab, r in zip(labels, runs, strict=True):
             cells = " | ".join(f"{g(r[k].mean() * 100)} ± {g(r[k].std() * 100)}" for k in METRICS)
             out.append(f"| {lab} | {cells} | {r['rank'].mean():.0%} |")
         return "\n".join(out)
