@@ -348,7 +348,7 @@ def learn_constraints(
     max_rank: int | None = None,
     null_space_component: Any = None,
     features: Callable | None = None,
-    objective: str = "eq10",
+    objective: str = "eq8",
     row_model: str = "auto",
     solver: str = "lm",
     seed: int = 0,
@@ -375,7 +375,8 @@ def learn_constraints(
         max_rank: most rows (default ``Q``).
         null_space_component: a precomputed ``u~_ns`` ``(N, Q)``; step 1 is skipped.
         features: ``Phi``: a callable mapping ``X (N, P)`` to candidate rows ``(N, R, Q)``.
-        objective: ``"eq10"`` or ``"eq8"`` (``"eq12"`` with features) for fitting rows.
+        objective: ``"eq8"`` (``"eq12"`` is the same with features; Alg. 1/2) or ``"eq10"`` for
+            fitting rows; the rank is always chosen by eq. (10).
         row_model: ``"auto"`` (constant or state-dependent row per held-out eq. 10),
             ``"constant"`` or ``"rbf"``.
         solver: ``"lm"`` or ``"lbfgs"``.

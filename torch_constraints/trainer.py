@@ -53,6 +53,22 @@ def _split_masks(B: int, N: int, frac: float, seed: int, like: Tensor) -> tuple[
     return 1 - val, val
 
 
+def _folds(B: int, N: int, folds: int, frac: float, seed: int, like: Tensor):
+    """Train/validation weights ``(B, N)``: one split with a ``frac`` validation share, or
+    ``folds``-fold cross-validation (the same partition for every problem)."""
+    if folds <= 1:
+        return [_split_masks(B, N, frac, seed, like)]
+    g = torch.Generator().manual_seed(seed + 7919)
+    perm = torch.randperm(N, generator=g)
+    out = []
+    for f in range(folds):
+        val = torch.zeros(N, dtype=like.dtype)
+        val[perm[f::folds]] = 1
+        val = val.to(like.device).expand(B, N)
+        out.append((1 - val, val))
+    return out
+
+
 def _whitening(beta: Tensor, weight: Tensor | None, rtol: float = 1e-7) -> tuple[Tensor, Tensor]:
     """``T (B, M, M)`` with orthonormal columns of ``sqrt(w) beta T`` and its (pseudo-)inverse;
     directions with singular values below ``rtol`` of the largest are dropped."""
@@ -77,19 +93,25 @@ class Trainer:
             ``"auto"``).
         centres: ``"auto"``, ``"grid"`` or ``"kmeans"``.
         max_rank: most rows to try (default: ``Q``, or ``min(R, Q)`` with features).
-        objective: ``"eq10"`` (default) or ``"eq8"`` (``"eq12"`` with features) to fit rows;
-            the rank is always chosen by eq. (10).
+        objective: ``"eq8"`` (default; eq. 12 with features) or ``"eq10"`` to fit rows; the
+            rank is always chosen by eq. (10). Eq. (8) is Algorithm 2's: with eq. (10) the best
+            *single* row of a rank-2 constraint follows the data's task motion, which is not a
+            smooth function of the state (planar arm, true u_ns: NPPE 2.2 against 2e-5).
         row_model: ``"auto"`` picks, per row and problem, a constant or a state-dependent row by
             held-out eq. (10); ``"constant"`` or ``"rbf"`` force one.
         row_ridge: weight of the penalty pulling state-dependent angles towards a constant.
         row_select_ratio: with ``row_model="auto"`` a state-dependent row is taken only if its
-            held-out eq. (10) is below this fraction of the constant row's.
+            held-out eq. (10) is below this fraction of the constant row's, unless the constant
+            row's held-out eq. (10) exceeds ``row_floor_factor`` times the error floor of
+            ``u_ns`` (then the better of the two is taken).
         solver: ``"lm"`` (batched Levenberg–Marquardt, default) or ``"lbfgs"``.
         ns_restarts, row_restarts: starts per optimisation (the best is kept).
         rank_rel_tol, rank_abs_tol: a row is kept only if it lowers eq. (10) by more than
             ``rank_rel_tol`` of its current value *and* ``rank_abs_tol`` of ``sum ||u||^2``.
         max_iter: iteration bound of every solve.
         select_iter: iteration bound of the step-1 fits that only rank candidates.
+        ns_folds: ``1`` (one split with ``val_frac`` held out) or the number of folds of the
+            cross-validation that ranks step-1 candidates.
         seed: seeds k-means, restarts and the validation split.
         progress: show a tqdm bar over the rank steps.
     """
@@ -101,10 +123,11 @@ class Trainer:
         constraint_basis: int | str = 16,
         centres: str = "auto",
         max_rank: int | None = None,
-        objective: str = "eq10",
+        objective: str = "eq8",
         row_model: str = "auto",
         row_ridge: float = 0.0,
         row_select_ratio: float = 1e-3,
+        row_floor_factor: float = 1e3,
         solver: str = "lm",
         ns_restarts: int = 2,
         row_restarts: int = 4,
@@ -113,6 +136,7 @@ class Trainer:
         val_frac: float = 0.2,
         max_iter: int = 100,
         select_iter: int = 30,
+        ns_folds: int = 1,
         seed: int = 0,
         progress: bool = False,
         writer=None,
@@ -126,6 +150,7 @@ class Trainer:
         self.row_model = row_model
         self.row_ridge = row_ridge
         self.row_select_ratio = row_select_ratio
+        self.row_floor_factor = row_floor_factor
         self.solver = solver
         self.ns_restarts = ns_restarts
         self.row_restarts = row_restarts
@@ -134,6 +159,7 @@ class Trainer:
         self.val_frac = val_frac
         self.max_iter = max_iter
         self.select_iter = select_iter
+        self.ns_folds = ns_folds
         self.seed = seed
         self.progress = progress
         self.writer = writer
@@ -209,23 +235,29 @@ class Trainer:
         factors_list = NS_WIDTHS if self.ns_width == "auto" else (float(self.ns_width),)
         C, R = len(factors_list), max(1, self.ns_restarts)
         factors = torch.tensor(factors_list, dtype=X.dtype, device=X.device)
-        tr, va = _split_masks(B, N, self.val_frac, self.seed, Un)
         rep = lambda t, k: t.repeat_interleave(k, dim=0)  # noqa: E731
         cand = RBFBasis(rep(base.centres, C), rep(base.width, C) * factors.repeat(B))
-        Xc, Uc, trc = rep(X, C), rep(Un, C), rep(tr, C)
+        Xc, Uc = rep(X, C), rep(Un, C)
         beta = cand(Xc)  # (B*C, N, M)
-        _, W0 = self._ns_starts(beta, Uc, trc, R)
-        R = W0.shape[1]
-        # Ranking the candidates needs no tight convergence: the winner is polished below.
-        W, _ = self._ns_solve(
-            rep(beta, R), rep(Uc, R), W0.reshape(B * C * R, M, Q), rep(trc, R), self.select_iter
-        )
-        r = NullSpaceResidual(rep(Uc, R))(rep(beta, R) @ W, slice(None))[..., 0]
-        vr = rep(rep(va, C), R)
-        score = torch.nan_to_num((r.square() * vr).sum(-1) / vr.sum(-1).clamp_min(1), nan=math.inf)
-        energy = ((rep(beta, R) @ W).square().sum(-1) * rep(trc, R)).sum(-1).view(B, C * R)
+        Ws, scores, energies = [], [], []
+        for tr, va in _folds(B, N, self.ns_folds, self.val_frac, self.seed, Un):
+            trc = rep(tr, C)
+            _, W0 = self._ns_starts(beta, Uc, trc, R)
+            Rs = W0.shape[1]
+            # Ranking the candidates needs no tight convergence: the winner is polished below.
+            W, _ = self._ns_solve(
+                rep(beta, Rs), rep(Uc, Rs), W0.reshape(B * C * Rs, M, Q), rep(trc, Rs), self.select_iter
+            )
+            r = NullSpaceResidual(rep(Uc, Rs))(rep(beta, Rs) @ W, slice(None))[..., 0]
+            vr = rep(rep(va, C), Rs)
+            sc = torch.nan_to_num((r.square() * vr).sum(-1) / vr.sum(-1).clamp_min(1), nan=math.inf)
+            Ws.append(W.view(B, C * Rs, M, Q))
+            scores.append(sc.view(B, C * Rs))
+            energies.append(((rep(beta, Rs) @ W).square().sum(-1) * rep(trc, Rs)).sum(-1).view(B, C * Rs))
+        R = Rs
+        fold_scores = torch.stack(scores)  # (F, B, C*R)
+        score, energy = fold_scores.mean(0), torch.stack(energies).mean(0)
         collapsed = energy < 0.25 * energy.median(1, keepdim=True).values
-        score = score.view(B, C * R)
         score = torch.where(collapsed & ~collapsed.all(1, keepdim=True), math.inf, score)
         # Near-ties (e.g. u = pi, where every projection start fits eq. (6) exactly) go to the
         # fit that explains most of u: no task structure is invented that the data do not need.
@@ -233,7 +265,9 @@ class Trainer:
         best = torch.where(near, energy, -math.inf).argmax(1)
         self._chosen = best
         ar = torch.arange(B, device=X.device)
-        W_best = W.view(B, C * R, M, Q)[ar, best]
+        # Polish the winner's best fold fit on all points.
+        fold = fold_scores[:, ar, best].argmin(0)
+        W_best = torch.stack(Ws)[fold, ar, best]
         basis = RBFBasis(base.centres, base.width * factors[best // R])
         W_fin, info = self._ns_solve(basis(X), Un, W_best, None)
         return basis, W_fin, info.cost, info, score[ar, best]
@@ -324,11 +358,65 @@ class Trainer:
         # held-out eq. (10) residual. Smooth errors of u_ns are followed by an RBF row and
         # generalise to held-out points, so a mild gain is no evidence: measured ratios
         # e_r / e_c were >= 0.012 for constant toy constraints, ~1e-6 for state-dependent ones.
-        use_rbf = e_r < self.row_select_ratio * e_c
+        # ... unless the constant row is far above the error floor of u_ns (its held-out
+        # eq. (6) residual): then it is inadequate and the better held-out row wins. Measured
+        # (held-out eq. 10 per point / eq. 6): <= 445 for constant toy constraints, >= 2.5e3 on
+        # the planar arm, >= 9e4 on the state-dependent toy.
+        floor = self._ns_floor(va)
+        inadequate = e_c / va.sum(-1) > self.row_floor_factor * floor
+        use_rbf = e_r < torch.where(inadequate, 1.0, self.row_select_ratio) * e_c
         if bool(use_rbf.any()):
             W_r, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_rt, None, ridge)
             W_const = torch.where(use_rbf[:, None, None], W_r, W_const)
         return W_const, use_rbf.long()
+
+    def _refine_last_rows(self, weights, kinds, active_cols, prevs, beta_c, Uns, Uts, Phi, R):
+        """Refit each problem's last kept row by eq. (10), given the rows before it.
+
+        Eq. (8) fits the rows (a single row of a rank-2 constraint is ill-posed under eq. 10),
+        but once the rank is known the last row is well-posed under eq. (10), which also uses
+        ``u_ts`` (state-dependent toy, ns_basis=36: NPPE 6e-4 with eq. 8 rows, 3e-5 refined).
+        """
+        active = torch.stack(active_cols, 1)
+        rank = active.sum(1)
+        obj, self.objective = self.objective, "eq10"
+        try:
+            for s in range(len(weights)):
+                idx = (rank == s + 1).nonzero().squeeze(1)
+                if idx.numel() == 0 or prevs[s].shape[-2] == R - 1:
+                    continue
+                sub = lambda t: None if t is None else t[idx]  # noqa: E731
+                rbf = kinds[s][idx] == 1
+                W0 = weights[s][idx]
+                M = W0.shape[1]
+                ones = Uns.new_ones(idx.numel(), Uns.shape[1], 1)
+                Wc, _ = self._row_solve(
+                    ones, sub(Uns), sub(Uts), sub(prevs[s]), sub(Phi), W0[:, :1].clone(), None, 0.0
+                )
+                W_new = Wc.expand_as(W0).clone()
+                if bool(rbf.any()):
+                    Wr, _ = self._row_solve(
+                        beta_c[idx],
+                        sub(Uns),
+                        sub(Uts),
+                        sub(prevs[s]),
+                        sub(Phi),
+                        W0,
+                        None,
+                        self.row_ridge * Uns.shape[1],
+                    )
+                    W_new = torch.where(rbf[:, None, None], Wr, W_new)
+                weights[s] = weights[s].index_copy(0, idx, W_new)
+        finally:
+            self.objective = obj
+
+    def _ns_floor(self, like: Tensor) -> Tensor:
+        """Per-point error floor ``(B,)`` of ``u_ns``: step 1's held-out eq. (6) residual
+        (``inf`` when ``u_ns`` was given, so that only the ratio rule applies)."""
+        score = getattr(self, "_ns_score", None)
+        if score is None:
+            return torch.full(like.shape[:1], math.inf, dtype=like.dtype, device=like.device)
+        return score + 1e-12  # normalised units: below this, round-off
 
     # ------------------------------------------------------------------ the pipeline
     def fit(
@@ -351,11 +439,12 @@ class Trainer:
         # Step 1: u_ns by eq. (6).
         if U_ns is None:
             M_ns = self._ns_auto_size(X, Un) if self.ns_basis == "auto" else int(self.ns_basis)
-            basis, W, ns_cost, info, _ = self._step1(X, Un, M_ns)
+            basis, W, ns_cost, info, self._ns_score = self._step1(X, Un, M_ns)
             ns_model = NullSpaceComponent(basis, W, scale)
             Uns = basis(X) @ W
             log.append(("step1/eq6", [h.view(B, -1)[:, 0] for h in info.history]))
         else:
+            self._ns_score = None
             M_ns, ns_model, Uns = 0, None, U_ns / scale[:, None, None]
             ns_cost = NullSpaceResidual(Un)(Uns, slice(None)).square().sum((-1, -2))
         Uts = Un - Uns
@@ -375,7 +464,7 @@ class Trainer:
         energy = Un.square().sum((-1, -2))
         E = [Uts.square().sum((-1, -2))]
         growing = torch.ones(B, dtype=torch.bool, device=U.device)
-        weights, active_cols, kinds = [], [], []
+        weights, active_cols, kinds, prevs = [], [], [], []
         steps = range(S_max)
         if self.progress:
             from tqdm.auto import tqdm
@@ -394,8 +483,11 @@ class Trainer:
             active_cols.append(keep)
             kinds.append(kind)
             E.append(E_s)
+            prevs.append(prev)
             prev = append_row(prev, beta_c @ W_s)
         S_fit = len(weights)
+        if self.objective in ("eq8", "eq12") and S_fit:
+            self._refine_last_rows(weights, kinds, active_cols, prevs, beta_c, Uns, Uts, Phi, R)
         active = (
             torch.stack(active_cols, 1) if S_fit else torch.zeros(B, 0, dtype=torch.bool, device=U.device)
         )
