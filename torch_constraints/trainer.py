@@ -385,10 +385,9 @@ class Trainer:
                 idx = (rank == s + 1).nonzero().squeeze(1)
                 if idx.numel() == 0 or prevs[s].shape[-2] == R - 1:
                     continue
-                sub = lambda t: None if t is None else t[idx]  # noqa: E731
+                sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
                 rbf = kinds[s][idx] == 1
                 W0 = weights[s][idx]
-                M = W0.shape[1]
                 ones = Uns.new_ones(idx.numel(), Uns.shape[1], 1)
                 Wc, _ = self._row_solve(
                     ones, sub(Uns), sub(Uts), sub(prevs[s]), sub(Phi), W0[:, :1].clone(), None, 0.0
