@@ -64,10 +64,10 @@ def main() -> None:
     )
     text = f"""# Benchmarks
 
-Steps 1–3 (eq. 6, rows by eq. 10, rank by eq. 10) with default options, float64, on
-{machine()}. Made by `python experiments/bench.py`; times exclude a one-off warm-up call
-(torch's first forward-mode AD use costs ~2 s once per process). The C peer: ~0.15–0.19 s per
-trial, ~45 s for the 150 trials, with crashes in 29–56 % of trials.
+Steps 1–3 (eq. 6; rows by eq. 8, the last refined by eq. 10; rank by eq. 10) with default
+options, float64, on {machine()}. Made by `python experiments/bench.py`; times exclude one
+warm-up call per process. The C peer, for comparison: ~0.15–0.19 s per trial, ~45 s for the
+150 trials, and it aborts in 29–56 % of trials.
 
 {chr(10).join(lines)}
 """

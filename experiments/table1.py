@@ -45,7 +45,7 @@ def main(argv=None) -> None:
     configs += [
         ("sinusoidal", {"ns_basis": 36}, "ns_basis = 36"),
         ("sinusoidal", {"ns_basis": "auto"}, "ns_basis = auto"),
-        ("limit_cycle", {"objective": "eq8"}, "rows by eq. (8)"),
+        ("limit_cycle", {"objective": "eq10"}, "rows by eq. (10)"),
         ("limit_cycle", {"solver": "lbfgs"}, "solver = LBFGS"),
     ]
     for i, (policy, options, label) in enumerate(configs):
@@ -83,7 +83,7 @@ def main(argv=None) -> None:
 Test-set errors ×10⁻², **mean ± s.d. (median)** over {args.trials} trials per policy (150 training,
 150 test points each; a new constraint angle θ ~ U(0, π) per trial). "Paper" columns are the
 paper's Table I (mean ± s.d.). Default options unless stated: `ns_basis=16`,
-`constraint_basis=16` (4×4 grid), rows fitted by eq. (10), rank chosen by eq. (10),
+`constraint_basis=16` (4×4 grid), rows fitted by eq. (8) (the last refined by eq. 10), rank by eq. (10),
 Levenberg–Marquardt. Made by `python experiments/table1.py` ({machine()}).
 
 | π | setting | NNCE | paper | NPPE | paper | NPOE | paper | correct rank | ms / trial |

@@ -1,0 +1,338 @@
+"""Fig. 5 of the paper (§IV-B): the planar three-link arm under the true and the learnt task
+constraints, for a training task policy (left) and a new, unseen target r' (right).
+
+For each task space (x,z), (x,psi), (z,psi) one training set (50 trajectories x 50 steps,
+seed 0) is generated and two models are learnt from it: "learn a" (Algorithm 2, RBF rows)
+and "learn lambda" (Algorithm 1, a selection of the rows of the task Jacobian). Rollouts
+under the learnt constraints use :mod:`torch_constraints.control` — form (b) for Algorithm 2
+models, form (a) for Algorithm 1 — and are compared with the true ``A^+ b' + N pi``.
+
+Writes ``experiments/results/fig5.png`` and ``experiments/results/fig5.md``.
+
+    python experiments/fig5.py [--steps 50] [--cache DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from _common import RESULTS, Timer, evaluate, g, machine, warm_up, write  # noqa: E402
+
+import torch_constraints as tc  # noqa: E402
+from torch_constraints import control  # noqa: E402
+from torch_constraints.kinematics import KinematicChain  # noqa: E402
+from torch_constraints.systems.planar_arm import DEFAULT_URDF, SELECTIONS, PlanarArm, selection_rows  # noqa: E402
+
+SEED = 0
+N_TRAJ, N_STEPS_TRAIN = 50, 50
+REACH = 2.5  # l1 + l2 + l3 of urdf/planar_3link.urdf
+CRITERION = 0.02 * REACH  # "within 2 % of the reach"
+NAN = math.nan
+#: Left panel: the paper's r* = (1, 0) for (x, z); for the psi task spaces the target of
+#: training trajectory 0 (see TRAIN_NOTE). Right panel: the new target r' — the paper's
+#: (-1, 2) for (x, z); with psi, psi' = pi/2 (pointing straight up), with x' = -1 / z' = 2.
+NEW_TARGET = {
+    "xz": (-1.0, 2.0, NAN),
+    "xpsi": (-1.0, NAN, math.pi / 2),
+    "zpsi": (NAN, 2.0, math.pi / 2),
+}
+PAPER_TRAIN_TARGET = {"xz": (1.0, 0.0, NAN)}
+LABEL = {"xz": "(x, z)", "xpsi": "(x, ψ)", "zpsi": "(z, ψ)"}
+METHODS = ("learn a", "learn λ")
+
+
+def task_index(selection: str) -> list[int]:
+    rows = selection_rows(selection)
+    return [i for i in range(3) if rows[:, i].abs().sum() > 0]
+
+
+def learn(arm: PlanarArm, selection: str, method: str, train, cache: Path | None, quick: bool = False):
+    """(model, seconds, loaded) — Algorithm 2 (``learn a``) or 1 (``learn λ``), paper settings
+    (``quick``: 16/8 RBFs, a smoke test of the script only)."""
+
+    def phi(X):  # candidate rows: the task Jacobian, rows x, z, psi
+        return arm.task(X)[1]
+
+    feats = phi if method == "learn λ" else None
+    path = None if cache is None else cache / f"fig5_{selection}_{'lambda' if feats else 'a'}.pt"
+    if path is not None and path.is_file():  # the learning time of the run that saved it
+        meta = path.with_suffix(".json")
+        secs = json.loads(meta.read_text())["seconds"] if meta.is_file() else float("nan")
+        return tc.load(path, features=feats), secs, True
+    with Timer() as t:
+        if feats is None:
+            m_ns, m_a = (16, 8) if quick else (100, 50)
+            model = tc.learn_constraints(
+                train.X, train.U, ns_basis=m_ns, constraint_basis=m_a, centres="kmeans"
+            )
+        else:
+            m_ns, m_l = (16, 8) if quick else (100, 16)
+            model = tc.learn_constraints(train.X, train.U, features=phi, ns_basis=m_ns, constraint_basis=m_l)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+        path.with_suffix(".json").write_text(json.dumps({"seconds": t.seconds}))
+    return model, t.seconds, False
+
+
+def learnt_policy(arm: PlanarArm, model, method: str, target: torch.Tensor):
+    if method == "learn λ":  # form (a): b' = Lam~ K (r' - r), u = A~^+ b' + N~ pi
+        return control.selection_policy(model, arm.task, target, arm.gain, arm.null_space_policy)
+    # form (b): u = (I - N~) J^+ K (r' - r) + N~ pi
+    return control.projected_policy(model, arm.task, target, arm.gain, arm.null_space_policy)
+
+
+def true_policy(arm: PlanarArm, selection: str, target: torch.Tensor):
+    return control.selection_policy(
+        selection_rows(selection), arm.task, target, arm.gain, arm.null_space_policy
+    )
+
+
+def joint_points(chain: KinematicChain, traj: torch.Tensor) -> torch.Tensor:
+    """(T, n+1, 4, 2) planar (x, z) of the shoulder (link1 frame, at the base), elbow (link2),
+    wrist (link3) and end effector, from the URDF chain's link frames."""
+    T, n1, _ = traj.shape
+    p = chain.transforms(traj.reshape(-1, 3))[..., :3, 3][..., [0, 2]]  # (M, 4, 2)
+    return p.reshape(T, n1, 4, 2)
+
+
+def distances(p_true: torch.Tensor, p_learnt: torch.Tensor) -> dict[str, torch.Tensor]:
+    d = (p_true - p_learnt).norm(dim=-1)  # (T, n+1)
+    return {"final": d[:, -1], "mean": d.mean(1), "max": d.max(1).values}
+
+
+def draw_target(ax, selection: str, target: torch.Tensor, color="tab:green") -> None:
+    x, z, psi = (float(v) for v in target)
+    if selection == "xz":
+        ax.plot([x], [z], marker="*", ms=12, color=color, zorder=5)
+        return
+    if selection == "xpsi":
+        ax.axvline(x, color=color, ls=":", lw=1)
+    else:
+        ax.axhline(z, color=color, ls=":", lw=1)
+    ax.text(0.02, 0.02, f"ψ* = {math.degrees(psi):.0f}°", transform=ax.transAxes, color=color, fontsize=8)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=50, help="rollout steps (default 50, as in training)")
+    ap.add_argument("--cache", type=Path, default=None, help="save/load the learnt models here")
+    ap.add_argument("--quick", action="store_true", help="smoke test: few RBFs, results not the paper's")
+    args = ap.parse_args(argv)
+    args.learn_seconds = 0.0
+    torch.set_printoptions(precision=4)
+    arm = PlanarArm()
+    chain = KinematicChain(DEFAULT_URDF, ["link1", "link2", "link3", "end_effector"])
+    warm_up()
+
+    rows, notes, learn_rows, checks, ranks = [], [], [], [], []
+    fig, axes = plt.subplots(3, 4, figsize=(16, 12))
+    with Timer() as total:
+        for i, sel in enumerate(SELECTIONS):
+            idx = task_index(sel)
+            train = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED)
+            test = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED + 1)
+            q0 = train.q_traj[0, 0]
+            train_target = torch.tensor(
+                PAPER_TRAIN_TARGET.get(sel, train.r_target[0].tolist()), dtype=torch.float64
+            )
+            if sel not in PAPER_TRAIN_TARGET:
+                train_target[[j for j in range(3) if j not in idx]] = NAN
+            targets = torch.stack([train_target, torch.tensor(NEW_TARGET[sel], dtype=torch.float64)])
+            start = q0.expand(2, 3)  # row 0: training policy (left), row 1: new target (right)
+            traj_true = control.rollout(start, true_policy(arm, sel, targets), args.steps, arm.dt)
+            pts_true = joint_points(chain, traj_true)
+            r_true = arm.task(traj_true.reshape(-1, 3))[0].reshape(2, -1, 3)
+            tsel = targets[:, idx]
+            notes.append(
+                f"{LABEL[sel]}: start q0 = {[round(math.degrees(v), 2) for v in q0.tolist()]}°; "
+                f"training target {fmt_target(train_target, idx)}, new target {fmt_target(targets[1], idx)}"
+            )
+            for k, method in enumerate(METHODS):
+                print(f"[{sel}] {method}: learning (or loading from --cache) ...", flush=True)
+                model, secs, loaded = learn(arm, sel, method, train, args.cache, args.quick)
+                args.learn_seconds += secs
+                errs = evaluate(model, test)
+                rank_ok = model.rank == 2
+                ranks.append((sel, method, model.rank))
+                msg = f"[{sel}] {method}: rank {model.rank}{'' if rank_ok else ' (WRONG, true 2)'}"
+                print(msg + f", learnt in {secs:.1f} s" + (" (cached model)" if loaded else ""), flush=True)
+                learn_rows.append(
+                    f"| {LABEL[sel]} | {method} | {model.rank}{'' if rank_ok else ' ✗ (true 2)'} | "
+                    f"{secs:.1f} | {g(errs['NPPE'].mean() * 100)} | "
+                    f"{g(errs['NPOE'].mean() * 100)} | {g(errs['NNCE'].mean() * 100)} |"
+                )
+                forms = [("a" if method == "learn λ" else "b", learnt_policy(arm, model, method, targets))]
+                if method == "learn λ":  # form (b) also serves Algorithm 1 models: reported too
+                    forms.append(
+                        (
+                            "b",
+                            control.projected_policy(
+                                model, arm.task, targets, arm.gain, arm.null_space_policy
+                            ),
+                        )
+                    )
+                for form, pol in forms:
+                    traj = control.rollout(start, pol, args.steps, arm.dt)
+                    pts = joint_points(chain, traj)
+                    r = arm.task(traj.reshape(-1, 3))[0].reshape(2, -1, 3)
+                    d = distances(pts_true[..., -1, :], pts[..., -1, :])
+                    dq = (traj_true[:, -1] - traj[:, -1]).norm(dim=-1)
+                    for j, which in enumerate(("training r*", "new r′")):
+                        goal_t = (r_true[j, -1, idx] - tsel[j]).norm()
+                        goal_l = (r[j, -1, idx] - tsel[j]).norm()
+                        ok = "✓" if d["max"][j] <= CRITERION else "✗"
+                        checks.append((sel, method, form, which, float(d["max"][j])))
+                        rows.append(
+                            f"| {LABEL[sel]} | {method} | ({form}) | {which} | {d['final'][j]:.4f} | "
+                            f"{d['mean'][j]:.4f} | {d['max'][j]:.4f} {ok} | {goal_t:.2e} | {goal_l:.2e} | "
+                            f"{dq[j]:.3f} |"
+                        )
+                        print(
+                            f"  form ({form}) {which}: EE distance final {d['final'][j]:.4f}, "
+                            f"mean {d['mean'][j]:.4f}, max {d['max'][j]:.4f}; "
+                            f"|r_sel - target| true {goal_t:.2e}, learnt {goal_l:.2e}",
+                            flush=True,
+                        )
+                    if form == forms[0][0]:
+                        for j in range(2):
+                            ax = axes[i, 2 * k + j]
+                            plot_panel(ax, pts_true[j], pts[j], sel, targets[j])
+                            kind = "training policy b" if j == 0 else "new policy b′"
+                            ax.set_title(
+                                f"{LABEL[sel]}, {method} (form {form}), {kind}\n"
+                                f"EE distance final {d['final'][j]:.3f}, mean {d['mean'][j]:.3f}",
+                                fontsize=9,
+                            )
+    fig.suptitle(
+        f"Fig. 5: true A (black) vs learnt Ã (red), {args.steps} steps from the same start; "
+        "grey: start posture", fontsize=11
+    )  # fmt: skip
+    fig.tight_layout()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    fig.savefig(RESULTS / "fig5.png", dpi=110)
+    print(f"wrote {RESULTS / 'fig5.png'} ({total.seconds:.1f} s)")
+    write("fig5.md", report(args, rows, notes, learn_rows, total.seconds, summary(checks, ranks)))
+
+
+def fmt_target(t: torch.Tensor, idx: list[int]) -> str:
+    names = ("x", "z", "ψ")
+    return "(" + ", ".join(f"{names[i]}={float(t[i]):.3g}" for i in idx) + ")"
+
+
+def plot_panel(ax, pts_true: torch.Tensor, pts: torch.Tensor, sel: str, target: torch.Tensor) -> None:
+    """Arm postures (start grey, final black/red) and end-effector paths."""
+    a0 = pts_true[0]
+    ax.plot(a0[:, 0], a0[:, 1], "-o", color="0.65", lw=3, ms=4)
+    for P, color, ls in ((pts_true, "k", "-"), (pts, "tab:red", "--")):
+        ax.plot(P[::5, -1, 0], P[::5, -1, 1], ".", color=color, ms=3)
+        ax.plot(P[:, -1, 0], P[:, -1, 1], ls, color=color, lw=1.5)
+        fin = P[-1]
+        ax.plot(fin[:, 0], fin[:, 1], ls + "o", color=color, lw=2, ms=3, alpha=0.8)
+    draw_target(ax, sel, target)
+    ax.set_aspect("equal")
+    ax.set_xlim(-2.6, 2.6)
+    ax.set_ylim(-1.2, 2.7)
+    ax.grid(True, alpha=0.3)
+    ax.set_xlabel("x")
+    ax.set_ylabel("z")
+
+
+def summary(checks, ranks) -> str:
+    """Bullet lines: rollouts within the 2 % criterion per method and form; wrong ranks."""
+    out = []
+    for method in METHODS:
+        for form in ("a", "b"):
+            mine = [c for c in checks if c[1] == method and c[2] == form]
+            if not mine:
+                continue
+            bad = [f"{LABEL[c[0]]} {c[3]} (max {c[4]:.3f})" for c in mine if c[4] > CRITERION]
+            line = (
+                f"{method}, form ({form}): {len(mine) - len(bad)}/{len(mine)} rollouts within {CRITERION:.3f}"
+            )
+            out.append(line + (f"; outside: {', '.join(bad)}" if bad else ""))
+    wrong = [f"{LABEL[s]} {m} (rank {r})" for s, m, r in ranks if r != 2]
+    out.append("wrong ranks: " + (", ".join(wrong) if wrong else "none (all models have rank 2)"))
+    print("\n".join(out))
+    return "\n".join(f"* {line}" for line in out)
+
+
+def report(args, rows, notes, learn_rows, seconds, summary_md) -> str:
+    notes_md = "\n".join(f"* {n}" for n in notes)
+    cached = ""
+    if args.cache is not None:
+        cached = (
+            f"; with `--cache`: models learnt earlier were loaded, the learning times above are"
+            f" those of the run that learnt them (total {args.learn_seconds:.0f} s)"
+        )
+    return f"""# Fig. 5 — planar three-link arm: true vs learnt constraints, old and new task policy
+
+![fig5](fig5.png)
+
+Columns of the figure: "learn a" (Algorithm 2) for the training policy and the new target,
+then "learn λ" (Algorithm 1) likewise; rows: task spaces (x, z), (x, ψ), (z, ψ). Black: true
+constraint, `A⁺b′ + Nπ` with `A = ΛJ`, `b′ = ΛK(r′ − r)`; red: learnt constraint; grey: the
+start posture; the arm's links are drawn from the URDF chain's link frames (link1…end_effector).
+
+Setup (paper §IV-B): one training set per task space, {N_TRAJ} trajectories × {N_STEPS_TRAIN}
+steps, seed {SEED} (`PlanarArm.generate`); NPPE/NPOE/NNCE below on a second set (seed {SEED + 1}).
+"learn a": `tc.learn_constraints(X, U, ns_basis=100, constraint_basis=50, centres="kmeans")`;
+"learn λ": `tc.learn_constraints(X, U, features=phi, ns_basis=100, constraint_basis=16)` with
+`phi(X) = arm.task(X)[1]` (rows x, z, ψ of the task Jacobian). Gain K = {1.0}, dt = 0.1, null-space
+policy π = −q (comfort posture q* = 0), the same as in training; rollouts of {args.steps} Euler steps
+(the training trajectories' length) from the start state of training trajectory 0.
+Learnt rollouts: **form (b)** `u = (I − Ñ) J⁺K(r′ − r) + Ñπ` for "learn a" (its Ã has no task
+coordinates); **form (a)** `u = Ã⁺ Λ̃K(r′ − r) + Ñπ`, `Ã = Λ̃J`, for "learn λ" (form (b) is
+also reported for it: with `Ã = Λ̃J` and `J` invertible, `(I − Ñ)J⁺ = Ã⁺Λ̃`, so the two forms are
+the same law and their rows below coincide). Both from `torch_constraints.control`.
+
+Targets (only the controlled coordinates matter; the free one is not controlled):
+{notes_md}
+
+The left (training) targets: the paper's r* = (1, 0) for (x, z); for (x, ψ) and (z, ψ) the target
+of training trajectory 0 (the paper gives only the (x, z) one). The new targets r′: the paper's
+(−1, 2) for (x, z); for the ψ task spaces ψ′ = π/2 (tip pointing straight up) with x′ = −1 resp.
+z′ = 2 — the paper gives r′ = (−1, 2)ᵀ for 2-D task coordinates only.
+
+## Summary
+
+{summary_md}
+
+## End-effector distance between the true and learnt rollouts
+
+Arm reach {REACH} (links 1, 1, 0.5): the 2 % criterion is {CRITERION:.3f}; ✓/✗ compares the
+*max* distance over the path with it. Last two columns: distance of the controlled coordinates
+from the target at the end (true, learnt), in task units (ψ in rad); last: the joint-space
+distance (rad) between the two final postures (the null-space motion, which the figure's
+final postures show).
+
+| task space | method | form | task policy | final | mean | max | true ‖r−r*‖ | learnt ‖r−r*‖ | final ‖Δq‖ |
+|---|---|---|---|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+## Learnt models
+
+Rank (true 2), learning time (CPU), and test errors ×10⁻² (eq. 14–16) on the test set of
+50 × 50 points, of this one model per row (the paper's Table II: mean ± s.d. over 50 trials).
+NNCE is the error of step 1 (ũ_ns, shared by both methods of a task space); rows use the
+library's default `row_model="auto"` (a constant or an RBF row, chosen per held-out eq. 10).
+
+| task space | method | rank | learn time (s) | NPPE | NPOE | NNCE |
+|---|---|---|---|---|---|---|
+{chr(10).join(learn_rows)}
+
+Made by `python experiments/fig5.py --steps {args.steps}{" --quick" if args.quick else ""}` in
+{seconds:.1f} s ({machine()}){cached}.
+"""
+
+
+if __name__ == "__main__":
+    main()
