@@ -127,7 +127,7 @@ def main(argv=None) -> None:
     ap.add_argument("--cache", type=Path, default=None, help="save/load the learnt models here")
     ap.add_argument("--quick", action="store_true", help="smoke test: few RBFs, results not the paper's")
     args = ap.parse_args(argv)
-    args.learn_seconds = 0.0
+    args.learn_seconds, args.loaded = 0.0, False
     torch.set_printoptions(precision=4)
     arm = PlanarArm()
     chain = KinematicChain(DEFAULT_URDF, ["link1", "link2", "link3", "end_effector"])
@@ -160,6 +160,7 @@ def main(argv=None) -> None:
                 print(f"[{sel}] {method}: learning (or loading from --cache) ...", flush=True)
                 model, secs, loaded = learn(arm, sel, method, train, args.cache, args.quick)
                 args.learn_seconds += secs
+                args.loaded = args.loaded or loaded
                 errs = evaluate(model, test)
                 rank_ok = model.rank == 2
                 ranks.append((sel, method, model.rank))
@@ -268,9 +269,9 @@ def summary(checks, ranks) -> str:
 def report(args, rows, notes, learn_rows, seconds, summary_md) -> str:
     notes_md = "\n".join(f"* {n}" for n in notes)
     cached = ""
-    if args.cache is not None:
+    if args.loaded:
         cached = (
-            f"; with `--cache`: models learnt earlier were loaded, the learning times above are"
+            f"; with `--cache`, models learnt earlier were loaded, the learning times above are"
             f" those of the run that learnt them (total {args.learn_seconds:.0f} s)"
         )
     return f"""# Fig. 5 — planar three-link arm: true vs learnt constraints, old and new task policy

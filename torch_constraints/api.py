@@ -128,6 +128,11 @@ class LearnedConstraints:
         return self._eq10 if self.batched else self._eq10[0]
 
     @property
+    def algorithm(self) -> int:
+        """``1`` for a model learnt with candidate rows ``features`` (Alg. 1), else ``2``."""
+        return 1 if self._cm.features is not None else 2
+
+    @property
     def dtype(self) -> torch.dtype:
         return self._cm.basis.centres.dtype
 
@@ -141,7 +146,7 @@ class LearnedConstraints:
     def __repr__(self) -> str:
         r = self.ranks.tolist()
         head = f"rank={r[0]}" if not self.batched else f"batch={self.batch_size}, ranks={r}"
-        return f"LearnedConstraints({head}, algorithm={'1' if self._cm.features else '2'})"
+        return f"LearnedConstraints({head}, algorithm={self.algorithm})"
 
     # -- predictions
     def _X(self, X: Any) -> Tensor:
