@@ -186,8 +186,11 @@ class PlanarArm:
     ) -> dict[str, torch.Tensor]:
         """Operational-space action at states ``q`` (M, 3).
 
-        ``constraint`` (q -> A of shape (M, 2, 3)) replaces the true constraint, e.g. by a
-        learnt one, keeping the same b and pi. Returns a dict with ``u, A, N, pi, b, u_ts,
+        ``constraint`` (q -> A of shape (M, 2, 3)) replaces the true constraint, keeping the
+        same b and pi. b is in the true selected coordinates, so this is only meaningful for an
+        A whose rows are those coordinates' Jacobian rows in order; learnt rows are any
+        orthonormal basis of the task space — replay learnt models with
+        :mod:`torch_constraints.control` instead. Returns a dict with ``u, A, N, pi, b, u_ts,
         u_ns`` and the task coordinates ``r`` (M, 3) at ``q``.
         """
         q = self.chain.as_batch(q)
