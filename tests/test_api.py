@@ -16,15 +16,6 @@ from torch_constraints.systems import toy
 DT = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # See test_learning.py: one intra-op thread keeps the small-op solvers' timing steady.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def data():
     train = toy.generate("linear", 100, seed=3)[0]

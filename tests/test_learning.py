@@ -17,16 +17,6 @@ def _gen(seed):
     return torch.Generator().manual_seed(seed)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # The solvers run many small ops; with 2 intra-op threads on a busy 2-core machine they
-    # were measured to slow down 10-20x at random (thread contention). One thread is steady.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _check_projector(Nm, rank_null, tol=1e-9):
     """``Nm (..., Q, Q)``: symmetric, idempotent, eigenvalues 0/1 with ``rank_null`` ones."""
     assert torch.allclose(Nm, Nm.transpose(-1, -2), atol=tol)

@@ -169,8 +169,3 @@ class RBFBasis(nn.Module):
     def extra_repr(self) -> str:
         B, M, P = self.centres.shape
         return f"batch={B}, num_basis={M}, state_dim={P}"
-
-
-def perfect_powers(P: int, sizes: tuple[int, ...]) -> tuple[int, ...]:
-    """The subset of candidate basis sizes usable on a grid in ``P`` dimensions."""
-    return tuple(m for m in sizes if round(m ** (1.0 / P)) ** P == m) or sizes

@@ -263,7 +263,6 @@ class Trainer:
         # fit that explains most of u: no task structure is invented that the data do not need.
         near = score <= score.amin(1, keepdim=True) * 1.001 + 1e-12
         best = torch.where(near, energy, -math.inf).argmax(1)
-        self._chosen = best
         ar = torch.arange(B, device=X.device)
         # Polish the winner's best fold fit on all points.
         fold = fold_scores[:, ar, best].argmin(0)
