@@ -318,6 +318,14 @@ class VelocityField:
         return f"VelocityField(form={self.form!r})"
 
 
+def _task_setup(task_fn: TaskFn, target: Any, gain: Any) -> tuple[Tensor, int, Tensor]:
+    """Checked ``target`` ``(R,)`` or ``(M, R)``, its ``R`` and the gain matrix ``K (R, R)``."""
+    target, R = _target(target)
+    K = _gain_matrix(gain, R)
+    _check_callable(task_fn, "task_fn")
+    return target, R, K
+
+
 def selection_policy(
     selection: Any,
     task_fn: TaskFn,
@@ -351,9 +359,7 @@ def selection_policy(
         a :class:`VelocityField` ``x (M, P) -> u (M, Q)``.
     """
     Lam_fn = as_selection_fn(selection, state_map)
-    target, R = _target(target)
-    K = _gain_matrix(gain, R)
-    _check_callable(task_fn, "task_fn")
+    target, R, K = _task_setup(task_fn, target, gain)
 
     def terms(x: Tensor) -> dict[str, Tensor]:
         r, J = _task(task_fn, x, R)
@@ -409,9 +415,7 @@ def projected_policy(
         a :class:`VelocityField` ``x (M, P) -> u (M, Q)``.
     """
     N_fn = as_projection_fn(projection, state_map)
-    target, R = _target(target)
-    K = _gain_matrix(gain, R)
-    _check_callable(task_fn, "task_fn")
+    target, R, K = _task_setup(task_fn, target, gain)
 
     def terms(x: Tensor) -> dict[str, Tensor]:
         r, J = _task(task_fn, x, R)
