@@ -199,7 +199,8 @@ def test_true_rollout_reaches_new_target_and_reproduces_the_generator(arm):
         idx = [i for i in range(3) if Lam[:, i].abs().sum() > 0]
         r = arm.task(traj.reshape(-1, 3))[0].reshape(8, 101, 3)[..., idx]
         err = (r - target[idx]).norm(dim=-1)
-        assert (err[:, -1] < 1e-3 * err[:, 0]).all(), err[:, -1]
+        # A u = b: the error shrinks by (1 - gain dt) per Euler step (0.95**100 ~ 6e-3)
+        assert (err[:, -1] < 1.05 * (1 - arm.gain * arm.dt) ** 100 * err[:, 0]).all(), err[:, -1]
         assert (err[:, 1:] <= err[:, :-1] + 1e-12).all()  # monotone approach (A u = b exactly)
         ref = arm.rollout(q0, torch.nan_to_num(target), selection, 20).q_traj
         torch.testing.assert_close(traj[:, :21], ref, atol=1e-10, rtol=0)

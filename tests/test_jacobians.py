@@ -38,6 +38,23 @@ def test_row_residual_jacobian(R, s, objective):
     assert torch.allclose(G, _jvp_jacobian(lambda zz: res(zz, slice(None)), z), atol=1e-12)
 
 
+@pytest.mark.parametrize("R,Q,s", [(3, 3, 0), (3, 3, 1), (4, 3, 1), (6, 4, 2), (2, 5, 0)])
+@pytest.mark.parametrize("objective", ["eq10", "eq12"])
+def test_feature_row_residual_jacobian(R, Q, s, objective):
+    """Alg. 1 (A = Lam Phi): the closed-form derivative of A^+ A equals autodiff while
+    A has full row rank (s + 1 <= min(R, Q))."""
+    g = torch.Generator().manual_seed(100 * R + 10 * Q + s)
+    B, N = 2, 7
+    prev = torch.linalg.qr(torch.randn(B, N, R, R, dtype=DT, generator=g))[0][..., :s].transpose(-1, -2)
+    Phi = torch.randn(B, N, R, Q, dtype=DT, generator=g)
+    ns, ts = torch.randn(B, N, Q, dtype=DT, generator=g), torch.randn(B, N, Q, dtype=DT, generator=g)
+    z = torch.randn(B, N, R - 1, dtype=DT, generator=g)
+    res = RowResidual(prev, ns, ts, Phi, objective)
+    r, G = res.linearize(z, slice(None))
+    assert torch.allclose(r, res(z, slice(None)), atol=1e-12)
+    assert torch.allclose(G, _jvp_jacobian(lambda zz: res(zz, slice(None)), z), atol=1e-7, rtol=1e-6)
+
+
 def test_null_space_residual_jacobian():
     g = torch.Generator().manual_seed(3)
     U = torch.randn(2, 11, 3, dtype=DT, generator=g)

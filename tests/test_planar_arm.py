@@ -52,7 +52,7 @@ def test_shapes_and_bookkeeping(arm, data):
         assert torch.isfinite(t).all(), key
     assert data.traj.shape == data.step.shape == (M,)
     assert torch.equal(data.traj, torch.arange(50).repeat_interleave(50))
-    assert data.gain == arm.gain == 1.0 and data.dt == arm.dt == 0.1
+    assert data.gain == arm.gain == 1.0 and data.dt == arm.dt == 0.05
     # Points are the trajectories' states, and states follow Euler steps of U.
     Q = data.q_traj
     assert torch.equal(data.X.reshape(50, 50, 3), Q[:, :-1])
@@ -106,9 +106,9 @@ def test_trajectories_approach_targets(arm, data):
     idx = SEL_IDX[data.selection]
     r = arm.chain.planar_pose(data.q_traj.reshape(-1, 3)).reshape(50, 51, 3)[..., idx]
     err = (r - data.r_target[:, None, idx]).norm(dim=-1)  # (n_traj, n_steps + 1)
-    # A u = b gives err_{t+1} ~ (1 - gain dt) err_t = 0.9 err_t: after 50 steps ~0.5 %.
-    assert (err[:, -1] < 0.02 * err[:, 0]).all()
-    assert (err[:, 10] < 0.5 * err[:, 0]).all()
+    # A u = b gives err_{t+1} ~ (1 - gain dt) err_t = 0.95 err_t: after 50 steps ~7.7 %.
+    assert (err[:, -1] < 0.1 * err[:, 0]).all()
+    assert (err[:, 10] < 0.65 * err[:, 0]).all()
     # The arm stays away from singularities of A on these data.
     assert torch.linalg.svdvals(data.A)[:, -1].min() > 0.05
 
@@ -126,11 +126,11 @@ def test_rollout_with_constraint_model(arm):
     # paper's generalisation test uses a new target r' = (-1, 2) in (x, z).
     q0 = arm.sample_start(3, torch.Generator().manual_seed(0))
     target = torch.tensor([-1.0, 2.0, 0.0], dtype=torch.float64)
-    true = arm.rollout(q0, target, "xz", n_steps=50)
-    model = arm.rollout(q0, target, "xz", 50, constraint=lambda q: arm.constraint(q, "xz"))
+    true = arm.rollout(q0, target, "xz", n_steps=150)
+    model = arm.rollout(q0, target, "xz", 150, constraint=lambda q: arm.constraint(q, "xz"))
     assert torch.allclose(true.q_traj, model.q_traj, atol=1e-14)
     tip = arm.chain.planar_pose(true.q_traj[:, -1])[:, :2]
     assert (tip - target[:2]).norm(dim=1).max() < 0.02
     # A wrong constraint (orientation task) moves the arm differently.
-    wrong = arm.rollout(q0, target, "xz", 50, constraint=lambda q: arm.constraint(q, "zpsi"))
+    wrong = arm.rollout(q0, target, "xz", 150, constraint=lambda q: arm.constraint(q, "zpsi"))
     assert (wrong.q_traj[:, -1] - true.q_traj[:, -1]).abs().max() > 0.1

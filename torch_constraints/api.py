@@ -22,7 +22,7 @@ __all__ = ["learn_constraints", "LearnedConstraints", "load", "FORMAT_VERSION"]
 
 FORMAT_VERSION = 1
 _FORMAT_NAME = "torch_constraints.LearnedConstraints"
-ROW_MODELS = ("auto", "constant", "rbf")
+ROW_MODELS = ("auto", "constant", "mixed", "rbf")
 
 
 # ---------------------------------------------------------------------------- input checks
@@ -356,6 +356,7 @@ def learn_constraints(
     objective: str = "eq8",
     row_model: str = "auto",
     solver: str = "lm",
+    groups: Any = None,
     seed: int = 0,
     dtype: torch.dtype = torch.float64,
     device: str | torch.device | None = None,
@@ -385,6 +386,9 @@ def learn_constraints(
         row_model: ``"auto"`` (constant or state-dependent row per held-out eq. 10),
             ``"constant"`` or ``"rbf"``.
         solver: ``"lm"`` or ``"lbfgs"``.
+        groups: optional ``(N,)`` integer labels of the points, e.g. the trajectory of each
+            sample: model selection then holds out whole groups. Recommended for trajectory
+            data (neighbouring samples of one trajectory look alike to a random split).
         seed: seeds every random choice; the same seed gives the same model.
         dtype, device: of the computation (inputs are converted).
         log_dir: write tensorboard logs there.
@@ -460,6 +464,8 @@ def learn_constraints(
                 f"features must give candidate rows with Q={Q} columns, got {tuple(Phi.shape[2:])}"
             )
 
+    groups = _check_groups(groups, X.shape[1])
+
     writer = None
     if log_dir is not None:
         from torch.utils.tensorboard import SummaryWriter
@@ -474,6 +480,7 @@ def learn_constraints(
         row_model=row_model,
         solver=solver,
         seed=int(seed),
+        groups=groups,
         progress=progress,
         writer=writer,
         **trainer_options,
@@ -495,6 +502,23 @@ def learn_constraints(
         _log_info(writer, info)
         writer.close()
     return LearnedConstraints(ns, cm, batched, config, info.eq10, info.ns_cost, features)
+
+
+def _check_groups(groups: Any, N: int) -> Tensor | None:
+    """``groups`` as a ``(N,)`` int64 CPU tensor with at least two distinct labels."""
+    if groups is None:
+        return None
+    try:
+        g = torch.as_tensor(np.asarray(groups))
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"groups must be an array of integer labels: {e}") from None
+    if g.dtype.is_floating_point or g.dtype.is_complex or g.dtype == torch.bool:
+        raise TypeError(f"groups must hold integer labels, got dtype {g.dtype}")
+    if g.shape != (N,):
+        raise ValueError(f"groups must have shape ({N},) (one label per point), got {tuple(g.shape)}")
+    if torch.unique(g).numel() < 2:
+        raise ValueError("groups must hold at least two distinct labels (one is held out)")
+    return g.long()
 
 
 def _log_info(writer, info: TrainInfo) -> None:

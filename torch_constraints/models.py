@@ -130,11 +130,56 @@ class RowResidual:
 
     @property
     def linearize(self):
-        """Closed-form ``(r, dr/dtheta)`` for Alg. 2 rows (no ``Phi``); ``None`` (forward-mode
-        products are used) for Alg. 1."""
-        if self.Phi is not None:
-            return None
-        return self._linearize
+        """Closed-form ``(r, dr/dtheta)`` of the residual (Alg. 2, and Alg. 1 with ``Phi``)."""
+        return self._linearize if self.Phi is None else self._linearize_features
+
+    def _dlam(self, prev: Tensor, z: Tensor, lam: Tensor) -> Tensor:
+        """``d lam / d theta (B, n, R, K)``: ``lam = p/|p|``, ``p = Pp a(theta)``, so
+        ``d lam = (Pp - lam lam^T) (da/dtheta) / |p|``."""
+        R = prev.shape[-1]
+        a = angles_to_unit(z)
+        eye = torch.eye(R, dtype=z.dtype, device=z.device)
+        Pp = eye - prev.transpose(-1, -2) @ prev
+        p_norm = torch.einsum("bnij,bnj->bni", Pp, a).norm(dim=-1).clamp_min(torch.finfo(z.dtype).eps)
+        dlam = (Pp - lam[..., :, None] * lam[..., None, :]) @ angles_to_unit_jacobian(z)
+        return dlam / p_norm[..., None, None]
+
+    def _linearize_features(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
+        """Alg. 1: ``P = A^+ A`` with ``A = Lam Phi``; only the last row ``lam_s`` of ``Lam``
+        moves, ``dA = e_s w^T`` with ``w = Phi^T d lam``, so for full-row-rank ``A``
+        ``dP v = (I - P) w (A^+T v)_s + A^+ e_s w^T (I - P) v``."""
+        prev, ns, ts, Phi = self.prev[:, sl], self.U_ns[:, sl], self.U_ts[:, sl], self.Phi[:, sl]
+        R = prev.shape[-1]
+        Lam = append_row(prev, z)
+        A = Lam @ Phi  # (B, n, s, Q)
+        G = A @ A.transpose(-1, -2)
+        tr = G.diagonal(dim1=-2, dim2=-1).sum(-1)
+        d = 1e-10 * tr  # the shift of row_space_projector
+        d = torch.where(d > torch.finfo(A.dtype).tiny, d, torch.ones_like(tr))
+        G = G + d[..., None, None] * torch.eye(G.shape[-1], dtype=A.dtype, device=A.device)
+        Ginv_A = torch.linalg.solve(G, A)  # (B, n, s, Q) = A^+T
+        P = A.transpose(-1, -2) @ Ginv_A
+        Pns = torch.einsum("bnij,bnj->bni", P, ns)
+        Pts = torch.einsum("bnij,bnj->bni", P, ts)
+        r = torch.cat([Pns, ts - Pts], -1) if self.objective == "eq10" else Pns
+        K = z.shape[-1]
+        if prev.shape[-2] == R - 1:
+            return r, r.new_zeros(*r.shape, K)
+        lam = Lam[..., -1, :]
+        Wk = Phi.transpose(-1, -2) @ self._dlam(prev, z, lam)  # (B, n, Q, K)
+        pinv_es = Ginv_A[..., -1, :]  # A^+ e_s, (B, n, Q)
+        PW = P @ Wk
+
+        def d_proj(v, Pv):  # d(P v)/d theta, (B, n, Q, K)
+            c = torch.einsum("bnq,bnq->bn", Ginv_A[..., -1, :], v)  # (A^+T v)_s
+            return (Wk - PW) * c[..., None, None] + pinv_es[..., :, None] * torch.einsum(
+                "bnq,bnqk->bnk", v - Pv, Wk
+            )[..., None, :]
+
+        Gm = d_proj(ns, Pns)
+        if self.objective == "eq10":
+            Gm = torch.cat([Gm, -d_proj(ts, Pts)], -2)
+        return r, Gm
 
     def _linearize(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
         prev, ns, ts = self.prev[:, sl], self.U_ns[:, sl], self.U_ts[:, sl]
@@ -147,13 +192,7 @@ class RowResidual:
         K = z.shape[-1]
         if prev.shape[-2] == R - 1:  # determined row: no dependence on theta
             return r, r.new_zeros(*r.shape, K)
-        # lam = p/|p|, p = Pp a(theta): d lam = (Pp - lam lam^T) (da/dtheta) / |p|.
-        a = angles_to_unit(z)
-        eye = torch.eye(R, dtype=z.dtype, device=z.device)
-        Pp = eye - prev.transpose(-1, -2) @ prev
-        p_norm = torch.einsum("bnij,bnj->bni", Pp, a).norm(dim=-1).clamp_min(torch.finfo(z.dtype).eps)
-        dlam = (Pp - lam[..., :, None] * lam[..., None, :]) @ angles_to_unit_jacobian(z)
-        dlam = dlam / p_norm[..., None, None]  # (B, n, R, K)
+        dlam = self._dlam(prev, z, lam)  # (B, n, R, K)
 
         def d_proj(v):  # d (lam (lam . v)) / d theta, (B, n, R, K)
             lv = (lam * v).sum(-1)

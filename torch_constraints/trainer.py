@@ -7,6 +7,7 @@ included) is one batched solve.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -16,7 +17,7 @@ from torch import Tensor
 from .basis import RBFBasis
 from .models import ConstraintModel, NullSpaceComponent, NullSpaceResidual, RowResidual, append_row
 from .solvers import BasisLeastSquares, solve
-from .spherical import unit_to_angles
+from .spherical import angles_to_unit, unit_to_angles
 
 __all__ = ["Trainer", "TrainInfo"]
 
@@ -42,30 +43,80 @@ class TrainInfo:
     log: list = field(default_factory=list)
 
 
-def _split_masks(B: int, N: int, frac: float, seed: int, like: Tensor) -> tuple[Tensor, Tensor]:
-    """Deterministic train/validation 0-1 weights ``(B, N)`` (same split for every problem)."""
+def _val_orders(N: int, seed: int, groups: Tensor | None) -> Tensor:
+    """A seeded random order of the points ``(N,)``; with ``groups`` whole groups (e.g.
+    trajectories) stay together, so that held-out points are never neighbours in time of
+    training points (which would let a fit of ``u`` itself pass as ``u_ns``)."""
     g = torch.Generator().manual_seed(seed + 7919)
-    perm = torch.randperm(N, generator=g)
-    n_val = max(1, int(round(frac * N)))
+    if groups is None:
+        return torch.randperm(N, generator=g)
+    ids, inv = torch.unique(groups.cpu(), return_inverse=True)
+    rank = torch.randperm(len(ids), generator=g)[inv]  # a random rank per group
+    return torch.argsort(rank * N + torch.arange(N), stable=True)
+
+
+def _val_mask(N: int, idx: Tensor, like: Tensor) -> Tensor:
     val = torch.zeros(N, dtype=like.dtype)
-    val[perm[:n_val]] = 1
-    val = val.to(like.device).expand(B, N)
+    val[idx] = 1
+    return val
+
+
+def _split_masks(
+    B: int, N: int, frac: float, seed: int, like: Tensor, groups: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """Deterministic train/validation 0-1 weights ``(B, N)`` (same split for every problem)."""
+    perm = _val_orders(N, seed, groups)
+    if groups is None:
+        idx = perm[: max(1, int(round(frac * N)))]
+    else:  # a ``frac`` share of the groups, at least one
+        gid = torch.unique_consecutive(groups.cpu()[perm], return_inverse=True)[1]
+        idx = perm[gid < max(1, int(round(frac * (int(gid.max()) + 1))))]
+    val = _val_mask(N, idx, like).to(like.device).expand(B, N)
     return 1 - val, val
 
 
-def _folds(B: int, N: int, folds: int, frac: float, seed: int, like: Tensor):
+def _folds(B: int, N: int, folds: int, frac: float, seed: int, like: Tensor, groups: Tensor | None = None):
     """Train/validation weights ``(B, N)``: one split with a ``frac`` validation share, or
-    ``folds``-fold cross-validation (the same partition for every problem)."""
+    ``folds``-fold cross-validation (the same partition for every problem); with ``groups``
+    whole groups are held out together."""
     if folds <= 1:
-        return [_split_masks(B, N, frac, seed, like)]
-    g = torch.Generator().manual_seed(seed + 7919)
-    perm = torch.randperm(N, generator=g)
+        return [_split_masks(B, N, frac, seed, like, groups)]
+    perm = _val_orders(N, seed, groups)
+    if groups is None:
+        parts = [perm[f::folds] for f in range(folds)]
+    else:
+        gid = torch.unique_consecutive(groups.cpu()[perm], return_inverse=True)[1]
+        parts = [perm[gid % folds == f] for f in range(folds)]
     out = []
-    for f in range(folds):
-        val = torch.zeros(N, dtype=like.dtype)
-        val[perm[f::folds]] = 1
-        val = val.to(like.device).expand(B, N)
+    for idx in parts:
+        val = _val_mask(N, idx, like).to(like.device).expand(B, N)
         out.append((1 - val, val))
+    return out
+
+
+def _merge(seqs: dict, choice: Tensor) -> dict:
+    """Per problem ``b``, the sequence ``seqs[choice[b]]`` of :meth:`Trainer._grow`; shorter
+    sequences are padded with inactive rows (eq. 10 ``nan``: not tried)."""
+    if len(seqs) == 1:
+        return next(iter(seqs.values()))
+    S = max(len(q["weights"]) for q in seqs.values())
+    like = next(q["weights"][0] for q in seqs.values() if q["weights"])
+    out = None
+    for k, q in seqs.items():
+        n = S - len(q["weights"])
+        B = q["active"].shape[0]
+        W = q["weights"] + [torch.zeros_like(like)] * n
+        act = torch.cat([q["active"], q["active"].new_zeros(B, n)], 1)
+        E = torch.cat([q["E"], torch.full_like(q["E"][:, :1], math.nan).expand(B, n)], 1)
+        if out is None:
+            out = {"weights": W, "active": act, "E": E}
+            continue
+        m = choice == k
+        out = {
+            "weights": [torch.where(m[:, None, None], b, a) for a, b in zip(out["weights"], W, strict=True)],
+            "active": torch.where(m[:, None], act, out["active"]),
+            "E": torch.where(m[:, None], E, out["E"]),
+        }
     return out
 
 
@@ -91,19 +142,19 @@ class Trainer:
             ``"auto"`` (per problem, by held-out eq. (6) among :data:`NS_WIDTHS`).
         constraint_basis: RBFs of each row's angles (int, ``1`` = state-independent rows, or
             ``"auto"``).
+        constraint_width: RBF width of the row angles as a factor of the mean distance
+            between centres (the paper's choice: 1).
         centres: ``"auto"``, ``"grid"`` or ``"kmeans"``.
         max_rank: most rows to try (default: ``Q``, or ``min(R, Q)`` with features).
         objective: ``"eq8"`` (default; eq. 12 with features) or ``"eq10"`` to fit rows; the
             rank is always chosen by eq. (10). Eq. (8) is Algorithm 2's: with eq. (10) the best
             *single* row of a rank-2 constraint follows the data's task motion, which is not a
             smooth function of the state (planar arm, true u_ns: NPPE 2.2 against 2e-5).
-        row_model: ``"auto"`` picks, per row and problem, a constant or a state-dependent row by
-            held-out eq. (10); ``"constant"`` or ``"rbf"`` force one.
+        row_model: ``"auto"`` picks, per problem, constant, "mixed" or state-dependent rows by
+            held-out eq. (10) (see :meth:`_choose_rows`); ``"constant"``, ``"mixed"`` (rows
+            constant except the last kept one) or ``"rbf"`` force one.
         row_ridge: weight of the penalty pulling state-dependent angles towards a constant.
-        row_select_ratio: with ``row_model="auto"`` a state-dependent row is taken only if its
-            held-out eq. (10) is below this fraction of the constant row's, unless the constant
-            row's held-out eq. (10) exceeds ``row_floor_factor`` times the error floor of
-            ``u_ns`` (then the better of the two is taken).
+        row_select_ratio, mixed_select_ratio: thresholds of :meth:`_choose_rows`.
         solver: ``"lm"`` (batched Levenberg–Marquardt, default) or ``"lbfgs"``.
         ns_restarts, row_restarts: starts per optimisation (the best is kept).
         rank_rel_tol, rank_abs_tol: a row is kept only if it lowers eq. (10) by more than
@@ -112,6 +163,10 @@ class Trainer:
         select_iter: iteration bound of the step-1 fits that only rank candidates.
         ns_folds: ``1`` (one split with ``val_frac`` held out) or the number of folds of the
             cross-validation that ranks step-1 candidates.
+        groups: optional ``(N,)`` integer labels (e.g. the trajectory of each point): the
+            held-out points of every model selection are then whole groups. Use it for
+            trajectory data: neighbours in time look alike, so a random split rewards fits of
+            ``u`` itself as ``u_ns`` (planar arm, (z, psi): test NNCE 5.2e-2 random, see README).
         seed: seeds k-means, restarts and the validation split.
         progress: show a tqdm bar over the rank steps.
     """
@@ -121,13 +176,14 @@ class Trainer:
         ns_basis: int | str = 16,
         ns_width: float | str = "auto",
         constraint_basis: int | str = 16,
+        constraint_width: float = 1.0,
         centres: str = "auto",
         max_rank: int | None = None,
         objective: str = "eq8",
         row_model: str = "auto",
         row_ridge: float = 0.0,
         row_select_ratio: float = 1e-3,
-        row_floor_factor: float = 1e3,
+        mixed_select_ratio: float = 0.1,
         solver: str = "lm",
         ns_restarts: int = 2,
         row_restarts: int = 4,
@@ -138,19 +194,21 @@ class Trainer:
         select_iter: int = 30,
         ns_folds: int = 1,
         seed: int = 0,
+        groups: Tensor | None = None,
         progress: bool = False,
         writer=None,
     ):
         self.ns_basis = ns_basis
         self.ns_width = ns_width
         self.constraint_basis = constraint_basis
+        self.constraint_width = constraint_width
         self.centres = centres
         self.max_rank = max_rank
         self.objective = objective
         self.row_model = row_model
         self.row_ridge = row_ridge
         self.row_select_ratio = row_select_ratio
-        self.row_floor_factor = row_floor_factor
+        self.mixed_select_ratio = mixed_select_ratio
         self.solver = solver
         self.ns_restarts = ns_restarts
         self.row_restarts = row_restarts
@@ -161,6 +219,7 @@ class Trainer:
         self.select_iter = select_iter
         self.ns_folds = ns_folds
         self.seed = seed
+        self.groups = groups
         self.progress = progress
         self.writer = writer
 
@@ -240,7 +299,7 @@ class Trainer:
         Xc, Uc = rep(X, C), rep(Un, C)
         beta = cand(Xc)  # (B*C, N, M)
         Ws, scores, energies = [], [], []
-        for tr, va in _folds(B, N, self.ns_folds, self.val_frac, self.seed, Un):
+        for tr, va in _folds(B, N, self.ns_folds, self.val_frac, self.seed, Un, self.groups):
             trc = rep(tr, C)
             _, W0 = self._ns_starts(beta, Uc, trc, R)
             Rs = W0.shape[1]
@@ -305,7 +364,15 @@ class Trainer:
         for _ in range(n_random):
             v = torch.randn(R, generator=gen, dtype=Uns.dtype).to(Uns.device).expand(B, R)
             cands.append(v / v.norm(dim=-1, keepdim=True))
-        return torch.stack(cands, dim=1)
+        dirs = torch.stack(cands, dim=1)  # (B, C, R)
+        if prev.shape[-2]:
+            # Into the complement of the earlier rows (mean projector over points): a start in
+            # their span gives a vanishing row (e.g. the axis of the first Alg. 1 row).
+            Pm = (eye - prev.transpose(-1, -2) @ prev).mean(1)  # (B, R, R)
+            proj = dirs @ Pm
+            n = proj.norm(dim=-1, keepdim=True)
+            dirs = torch.where(n > 1e-3, proj / n.clamp_min(1e-300), dirs)
+        return dirs
 
     def _row_solve(self, beta, Uns, Uts, prev, Phi, W0, weight, ridge):
         """One batched solve of a row; ``W0 (B*C, M, R-1)`` for ``C`` starts per problem."""
@@ -316,6 +383,13 @@ class Trainer:
         prob = BasisLeastSquares(rep(beta), res, W0.shape[-1], rep(weight), ridge)
         W, info = solve(prob, W0, self.solver, max_iter=self.max_iter)
         cost = torch.nan_to_num(info.cost.view(B, C), nan=math.inf)
+        if prev.shape[-2]:
+            # A fit whose angles fall into the span of the earlier rows makes the new row
+            # vanish (a zero row adds no eq. 8/12 cost): no row at all, so it never wins.
+            a = angles_to_unit(rep(beta) @ W)
+            p = a - torch.einsum("bnsr,bns->bnr", rep(prev), torch.einsum("bnsr,bnr->bns", rep(prev), a))
+            short = (p.norm(dim=-1).amin(-1) < 1e-3).view(B, C)
+            cost = torch.where(short & ~short.all(1, keepdim=True), math.inf, cost)
         best = cost.argmin(1)
         return W.view(B, C, *W.shape[1:])[torch.arange(B), best], cost[torch.arange(B), best]
 
@@ -325,51 +399,121 @@ class Trainer:
         r = res(beta @ W, slice(None))
         return (r.square().sum(-1) * weight).sum(-1)
 
-    def _fit_row(self, X, basis_c, Uns, Uts, prev, Phi, R):
-        """Fit row ``s`` for every problem: constant and (optionally) state-dependent
-        candidates; returns weights ``(B, M, R-1)`` and the kind chosen ``(B,)``."""
+    def _fit_row(self, beta_c, Uns, Uts, prev, Phi, R, kind, weight):
+        """Fit row ``s`` of every problem, ``kind`` ``"constant"`` or ``"rbf"`` (started from
+        the constant fit), on points weighted by ``weight (B, N)`` (``None``: all); returns
+        weights ``(B, M, R-1)``."""
         B, N, _ = Uns.shape
         K = R - 1
-        M = basis_c.num_basis
-        kind = torch.zeros(B, dtype=torch.long, device=Uns.device)
+        M = beta_c.shape[-1]
         if prev.shape[-2] == R - 1:  # the last row is determined: nothing to fit
-            return Uns.new_zeros(B, M, K), kind
+            return Uns.new_zeros(B, M, K)
         ones = Uns.new_ones(B, N, 1)
         dirs = self._const_inits(Uns, Uts, prev, Phi, R, self.row_restarts)  # (B, C, R)
         C = dirs.shape[1]
         # Starts inside the complement of the earlier rows (their mean over points).
         th0 = unit_to_angles(dirs).reshape(B * C, 1, K)
-        W_c, _ = self._row_solve(ones, Uns, Uts, prev, Phi, th0, None, 0.0)
+        W_c, _ = self._row_solve(ones, Uns, Uts, prev, Phi, th0, weight, 0.0)
         W_const = W_c.expand(B, M, K).clone()
-        if M == 1 or self.row_model == "constant" or K == 0:
-            return W_const, kind
-        beta = basis_c(X)
-        ridge = self.row_ridge * N
-        if self.row_model == "rbf":
-            W_r, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_const, None, ridge)
-            return W_r, torch.ones_like(kind)
-        tr, va = _split_masks(B, N, self.val_frac, self.seed + prev.shape[-2], Uns)
-        W_ct, _ = self._row_solve(ones, Uns, Uts, prev, Phi, W_c, tr, 0.0)
-        W_rt, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_ct.expand(B, M, K).clone(), tr, ridge)
-        e_c = self._row_cost(ones, W_ct, Uns, Uts, prev, Phi, va)
-        e_r = self._row_cost(beta, W_rt, Uns, Uts, prev, Phi, va)
-        # Prefer the constant row unless the state-dependent one removes nearly all of its
-        # held-out eq. (10) residual. Smooth errors of u_ns are followed by an RBF row and
-        # generalise to held-out points, so a mild gain is no evidence: measured ratios
-        # e_r / e_c were >= 0.012 for constant toy constraints, ~1e-6 for state-dependent ones.
-        # ... unless the constant row is far above the error floor of u_ns (its held-out
-        # eq. (6) residual): then it is inadequate and the better held-out row wins. Measured
-        # (held-out eq. 10 per point / eq. 6): <= 445 for constant toy constraints, >= 2.5e3 on
-        # the planar arm, >= 9e4 on the state-dependent toy.
-        floor = self._ns_floor(va)
-        inadequate = e_c / va.sum(-1) > self.row_floor_factor * floor
-        use_rbf = e_r < torch.where(inadequate, 1.0, self.row_select_ratio) * e_c
-        if bool(use_rbf.any()):
-            W_r, _ = self._row_solve(beta, Uns, Uts, prev, Phi, W_rt, None, ridge)
-            W_const = torch.where(use_rbf[:, None, None], W_r, W_const)
-        return W_const, use_rbf.long()
+        if kind == "constant" or M == 1 or K == 0:
+            return W_const
+        return self._fit_row_rbf(beta_c, Uns, Uts, prev, Phi, W_const, weight)
 
-    def _refine_last_rows(self, weights, kinds, active_cols, prevs, beta_c, Uns, Uts, Phi, R):
+    def _fit_row_rbf(self, beta_c, Uns, Uts, prev, Phi, W_const, weight):
+        """The state-dependent row, started from the constant fit ``W_const (B, M, R-1)``."""
+        if beta_c.shape[-1] == 1:
+            return W_const
+        W_r, _ = self._row_solve(beta_c, Uns, Uts, prev, Phi, W_const, weight, self.row_ridge * Uns.shape[1])
+        return W_r
+
+    def _grow(self, beta_c, Uns, Uts, Phi, R, S_max, kind, weight=None, eval_weight=None, full=False):
+        """Rows of one row model, greedily while eq. (10) falls (Alg. 1/2 with §III-C).
+
+        A row is kept only if it lowers eq. (10) (on the points of ``weight``) by more than
+        ``rank_rel_tol`` of its current value and ``rank_abs_tol`` of ``sum ||u||^2``: a
+        relative test is scale-free, and the absolute floor stops rows that only fit round-off
+        once eq. (10) is ~0 (u = A^+ b exactly). With ``objective="eq8"`` the last kept row is
+        then refitted by eq. (10) (see :meth:`_refine_last_rows`).
+
+        Returns a dict: ``weights`` (per row ``(B, M, R-1)``), ``active`` ``(B, S)``, ``E``
+        (eq. 10 at ranks ``0..S``, ``(B, S+1)``, all points) and ``val`` (eq. 10 of the kept
+        rows on ``eval_weight``, ``(B,)``, and ``V``, the same at every rank fitted, ``(B, S+1)``;
+        ``None`` without it). ``full``: fit all ``S_max`` rows even after every problem stopped
+        (the rank is still the greedy one).
+        """
+        B, N, Q = Uns.shape
+        w = weight if weight is not None else Uns.new_ones(B, N)
+        ones = Uns.new_ones(B, N)
+        prev = Uns.new_zeros(B, N, 0, R)
+        energy = ((Uns + Uts).square().sum(-1) * w).sum(-1)
+        E_w = [(Uts.square().sum(-1) * w).sum(-1)]
+        growing = torch.ones(B, dtype=torch.bool, device=Uns.device)
+        weights, active, prevs = [], [], []
+        steps = range(S_max)
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            steps = tqdm(steps, desc=f"rank ({kind} rows)", leave=False)
+        rbf_rows = []  # "mixed": the state-dependent fit of every row, kept only as the last
+        for _ in steps:
+            if not (full or bool(growing.any())):
+                break
+            W_s = self._fit_row(
+                beta_c, Uns, Uts, prev, Phi, R, "constant" if kind == "mixed" else kind, weight
+            )
+            W_t = W_s
+            if kind == "mixed" and prev.shape[-2] < R - 1:
+                W_t = self._fit_row_rbf(beta_c, Uns, Uts, prev, Phi, W_s, weight)
+            rbf_rows.append(W_t)
+            E_s = self._row_cost(beta_c, W_t, Uns, Uts, prev, Phi, w)
+            drop = E_w[-1] - E_s
+            if os.environ.get("TC_DEBUG"):
+                print("grow", kind, "E", E_w[-1].tolist(), "->", E_s.tolist())
+            keep = growing & (drop > self.rank_rel_tol * E_w[-1]) & (drop > self.rank_abs_tol * energy)
+            growing = keep
+            weights.append(W_s)
+            active.append(keep)
+            # eq. (10) of the best constraint of this rank, the base of the next rank's test
+            E_w.append(torch.where(keep, E_s, E_w[-1]) if kind == "mixed" else E_s)
+            prevs.append(prev)
+            prev = append_row(prev, beta_c @ W_s)
+        if kind == "mixed" and weights:
+            rank = torch.stack(active, 1).sum(1)
+            weights = [
+                torch.where((rank == s + 1)[:, None, None], rbf_rows[s], W) for s, W in enumerate(weights)
+            ]
+        if self.objective in ("eq8", "eq12") and weights:
+            self._refine_last_rows(
+                weights,
+                "constant" if kind == "constant" else "rbf",
+                active,
+                prevs,
+                beta_c,
+                Uns,
+                Uts,
+                Phi,
+                R,
+                weight,
+            )
+        act = torch.stack(active, 1) if weights else torch.zeros(B, 0, dtype=torch.bool, device=Uns.device)
+        # eq. (10) at every rank on all points (and on the evaluation points) after refinement
+        E, V = [Uts.square().sum((-1, -2))], []
+        ev = eval_weight
+        if ev is not None:
+            V.append((Uts.square().sum(-1) * ev).sum(-1))
+        prev = Uns.new_zeros(B, N, 0, R)
+        for W_s in weights:
+            E.append(self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, ones))
+            if ev is not None:
+                V.append(self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, ev))
+            prev = append_row(prev, beta_c @ W_s)
+        rank = act.sum(1)
+        ar = torch.arange(B, device=Uns.device)
+        V = torch.stack(V, 1) if ev is not None else None
+        val = V[ar, rank] if ev is not None else None
+        return {"weights": weights, "active": act, "E": torch.stack(E, 1), "val": val, "V": V}
+
+    def _refine_last_rows(self, weights, kind, active_cols, prevs, beta_c, Uns, Uts, Phi, R, weight):
         """Refit each problem's last kept row by eq. (10), given the rows before it.
 
         Eq. (8) fits the rows (a single row of a rank-2 constraint is ill-posed under eq. 10),
@@ -385,36 +529,65 @@ class Trainer:
                 if idx.numel() == 0 or prevs[s].shape[-2] == R - 1:
                     continue
                 sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
-                rbf = kinds[s][idx] == 1
                 W0 = weights[s][idx]
-                ones = Uns.new_ones(idx.numel(), Uns.shape[1], 1)
-                Wc, _ = self._row_solve(
-                    ones, sub(Uns), sub(Uts), sub(prevs[s]), sub(Phi), W0[:, :1].clone(), None, 0.0
-                )
-                W_new = Wc.expand_as(W0).clone()
-                if bool(rbf.any()):
-                    Wr, _ = self._row_solve(
-                        beta_c[idx],
-                        sub(Uns),
-                        sub(Uts),
-                        sub(prevs[s]),
-                        sub(Phi),
-                        W0,
-                        None,
-                        self.row_ridge * Uns.shape[1],
+                M = W0.shape[1]
+                if kind == "constant" or M == 1:
+                    ones = Uns.new_ones(idx.numel(), Uns.shape[1], 1)
+                    Wc, _ = self._row_solve(
+                        ones, sub(Uns), sub(Uts), sub(prevs[s]), sub(Phi), W0[:, :1].clone(), sub(weight), 0.0
                     )
-                    W_new = torch.where(rbf[:, None, None], Wr, W_new)
+                    W_new = Wc.expand_as(W0).clone()
+                else:
+                    ridge = self.row_ridge * Uns.shape[1]
+                    W_new, _ = self._row_solve(
+                        beta_c[idx], sub(Uns), sub(Uts), sub(prevs[s]), sub(Phi), W0, sub(weight), ridge
+                    )
                 weights[s] = weights[s].index_copy(0, idx, W_new)
         finally:
             self.objective = obj
 
-    def _ns_floor(self, like: Tensor) -> Tensor:
-        """Per-point error floor ``(B,)`` of ``u_ns``: step 1's held-out eq. (6) residual
-        (``inf`` when ``u_ns`` was given, so that only the ratio rule applies)."""
-        score = getattr(self, "_ns_score", None)
-        if score is None:
-            return torch.full(like.shape[:1], math.inf, dtype=like.dtype, device=like.device)
-        return score + 1e-12  # normalised units: below this, round-off
+    def _choose_rows(self, beta_c, Uns, Uts, Phi, R, S_max):
+        """``row_model="auto"``: per problem, the row model of the whole constraint (rank
+        included) by held-out eq. (10): ``0`` constant rows, ``1`` "mixed" (constant rows, the
+        last kept one state-dependent), ``2`` state-dependent rows.
+
+        Each is grown on a training split (whole ``groups`` held out when given) and scored on
+        the held-out points. The simpler model is kept unless the richer one's held-out
+        eq. (10) is below a fraction of it: ``mixed_select_ratio`` for "mixed" against
+        constant rows (compared at the mixed rank, >= 2), then ``row_select_ratio`` for
+        state-dependent rows against the best so far (constant rows compared at the same
+        rank: one that cannot fit a row at all stops early, and its lower rank is no evidence).
+        A mild gain is no evidence: smooth errors of ``u_ns`` are followed by RBF rows and
+        generalise to held-out points. Measured held-out ratios (richer / simpler): constant
+        toy constraints (Table I) >= 0.012; state-dependent toy 2e-4; planar arm, grouped by
+        trajectory, constant Lambda with Jacobian features >= 0.3 (mixed and RBF), A = Lambda J
+        without features: mixed 0.008-0.045, RBF against mixed 0.014-3.6. Deciding per
+        constraint, not per row: one row of a rank-2 constraint is ill-posed, and its held-out
+        eq. (10) says little about the constraint.
+        """
+        B, N, _ = Uns.shape
+        ar = torch.arange(B, device=Uns.device)
+        tr, va = _split_masks(B, N, self.val_frac, self.seed + 1, Uns, self.groups)
+        const = self._grow(beta_c, Uns, Uts, Phi, R, S_max, "constant", tr, va, full=True)
+        choice = torch.zeros(B, dtype=torch.long, device=Uns.device)
+        e_best = const["val"]
+        for code, kind in ((1, "mixed"), (2, "rbf")):
+            if kind == "mixed" and S_max < 2:
+                continue  # one row: mixed is the same as state-dependent
+            cand = self._grow(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va)
+            # Compare at the candidate's rank: a constant constraint that cannot fit a row at
+            # all stops early, and its lower rank is no evidence for it.
+            rank = cand["active"].sum(1).clamp(max=const["V"].shape[1] - 1)
+            ref = torch.where(choice == 0, const["V"][ar, rank], e_best)
+            if kind == "mixed":  # at rank 1 "mixed" is "rbf": let that test decide
+                better = (rank >= 2) & (cand["val"] < self.mixed_select_ratio * ref)
+            else:
+                better = cand["val"] < self.row_select_ratio * ref
+            if os.environ.get("TC_DEBUG"):
+                print(kind, "e", cand["val"].tolist(), "ref", ref.tolist(), "better", better.tolist())
+            choice = torch.where(better, code, choice)
+            e_best = torch.where(better, cand["val"], e_best)
+        return choice
 
     # ------------------------------------------------------------------ the pipeline
     def fit(
@@ -437,12 +610,11 @@ class Trainer:
         # Step 1: u_ns by eq. (6).
         if U_ns is None:
             M_ns = self._ns_auto_size(X, Un) if self.ns_basis == "auto" else int(self.ns_basis)
-            basis, W, ns_cost, info, self._ns_score = self._step1(X, Un, M_ns)
+            basis, W, ns_cost, info, _ = self._step1(X, Un, M_ns)
             ns_model = NullSpaceComponent(basis, W, scale)
             Uns = basis(X) @ W
             log.append(("step1/eq6", [h.view(B, -1)[:, 0] for h in info.history]))
         else:
-            self._ns_score = None
             M_ns, ns_model, Uns = 0, None, U_ns / scale[:, None, None]
             ns_cost = NullSpaceResidual(Un)(Uns, slice(None)).square().sum((-1, -2))
         Uts = Un - Uns
@@ -456,44 +628,26 @@ class Trainer:
             M_c = 16 if X.shape[-1] <= 2 else 20
         else:
             M_c = int(self.constraint_basis)
-        basis_c = RBFBasis.fit(X, M_c, self.centres, seed=self.seed)
+        basis_c = RBFBasis.fit(X, M_c, self.centres, seed=self.seed, width_scale=self.constraint_width)
         beta_c = basis_c(X) if M_c > 1 else Un.new_ones(B, N, 1)
-        prev = Un.new_zeros(B, N, 0, R)
-        energy = Un.square().sum((-1, -2))
-        E = [Uts.square().sum((-1, -2))]
-        growing = torch.ones(B, dtype=torch.bool, device=U.device)
-        weights, active_cols, kinds, prevs = [], [], [], []
-        steps = range(S_max)
-        if self.progress:
-            from tqdm.auto import tqdm
-
-            steps = tqdm(steps, desc="rank", leave=False)
-        for _ in steps:
-            if not bool(growing.any()):
-                break
-            W_s, kind = self._fit_row(X, basis_c, Uns, Uts, prev, Phi, R)
-            ones = Un.new_ones(B, N)
-            E_s = self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, ones)
-            drop = E[-1] - E_s
-            keep = growing & (drop > self.rank_rel_tol * E[-1]) & (drop > self.rank_abs_tol * energy)
-            growing = keep
-            weights.append(W_s)
-            active_cols.append(keep)
-            kinds.append(kind)
-            E.append(E_s)
-            prevs.append(prev)
-            prev = append_row(prev, beta_c @ W_s)
-        S_fit = len(weights)
-        if self.objective in ("eq8", "eq12") and S_fit:
-            self._refine_last_rows(weights, kinds, active_cols, prevs, beta_c, Uns, Uts, Phi, R)
-        active = (
-            torch.stack(active_cols, 1) if S_fit else torch.zeros(B, 0, dtype=torch.bool, device=U.device)
-        )
+        kinds = ("constant", "mixed", "rbf")
+        if M_c == 1 or S_max == 0:
+            choice = torch.zeros(B, dtype=torch.long, device=U.device)
+        elif self.row_model == "auto":
+            choice = self._choose_rows(beta_c, Uns, Uts, Phi, R, S_max)
+        else:
+            choice = torch.full((B,), kinds.index(self.row_model), device=U.device)
+        seqs = {k: self._grow(beta_c, Uns, Uts, Phi, R, S_max, kinds[k]) for k in choice.unique().tolist()}
+        seq = _merge(seqs, choice)
+        weights, active = seq["weights"], seq["active"]
         eq10 = torch.full((B, S_max + 1), math.nan, dtype=U.dtype, device=U.device)
-        eq10[:, : S_fit + 1] = torch.stack(E, 1)
+        eq10[:, : seq["E"].shape[1]] = seq["E"]
         # Drop trailing rows no problem kept.
-        n_keep = int(active.sum(1).max()) if S_fit else 0
+        n_keep = int(active.sum(1).max()) if weights else 0
         cmodel = ConstraintModel(basis_c, weights[:n_keep], active[:, :n_keep].contiguous(), R, features)
-        row_kind = torch.stack(kinds, 1) if kinds else torch.zeros(B, 0, dtype=torch.long)
+        rank = active.sum(1, keepdim=True)
+        pos = torch.arange(n_keep, device=U.device)[None]
+        rbf_row = (choice[:, None] == 2) | ((choice[:, None] == 1) & (pos == rank - 1))
+        row_kind = (rbf_row & active[:, :n_keep]).long()
         info = TrainInfo(eq10, ns_cost, M_ns, M_c, row_kind[:, :n_keep], log)
         return ns_model, cmodel, Uns * scale[:, None, None], info

@@ -15,11 +15,14 @@ controlled coordinates, target ``r*`` drawn once per trajectory) and the null-sp
 ``q <- q + dt * u`` (explicit Euler).
 
 Choices not given in the paper: link lengths 1, 1, 0.5 (in the URDF); ``gain = 1`` and
-``dt = 0.1``: ``A u = b`` makes the controlled coordinates' error shrink by about
-``1 - gain*dt = 0.9`` per step, so 50 steps cover ~99.5% of the way to the target
-(``0.9**50 ~ 0.005``; measured final/initial error <= 0.006 with seed 0), while the joint
-motion per step stays moderate (mean ~0.04 rad, at most ~0.45 rad on a first step), well
+``dt = 0.05``: ``A u = b`` makes the controlled coordinates' error shrink by about
+``1 - gain*dt = 0.95`` per step, so 50 steps cover ~92% of the way to the target
+(``0.95**50 ~ 0.077``), and the joint motion per step stays small (mean ~0.02 rad), well
 inside Euler's stability range (``gain * dt < 2``). Joint limits are not enforced.
+Why not ``dt = 0.1`` (99.5% of the way): the arm then spends its last ~20 steps almost at
+rest, where ``u_ns = N pi ~ 0`` carries no information on ``N`` while NPPE (eq. 15, weighted
+by ``pi``, which is large there) is dominated by exactly those points: Algorithm 2's test
+NPPE rose 3-20x (planar-arm rows of ``experiments/results/table2.md``, which reports both).
 """
 
 from __future__ import annotations
@@ -129,7 +132,7 @@ class PlanarArm:
         self,
         urdf: str | os.PathLike | None = None,
         gain: float = 1.0,
-        dt: float = 0.1,
+        dt: float = 0.05,
         L: torch.Tensor | None = None,
         q_comfort: torch.Tensor | None = None,
         dtype: torch.dtype = torch.float64,
