@@ -67,15 +67,24 @@ def learn(arm: PlanarArm, selection: str, method: str, train, cache: Path | None
         meta = path.with_suffix(".json")
         secs = json.loads(meta.read_text())["seconds"] if meta.is_file() else float("nan")
         return tc.load(path, features=feats), secs, True
+    groups = train.traj  # validation splits hold out whole trajectories
     with Timer() as t:
         if feats is None:
             m_ns, m_a = (16, 8) if quick else (100, 50)
             model = tc.learn_constraints(
-                train.X, train.U, ns_basis=m_ns, constraint_basis=m_a, centres="kmeans"
+                train.X, train.U, ns_basis=m_ns, constraint_basis=m_a, centres="kmeans", groups=groups
             )
         else:
             m_ns, m_l = (16, 8) if quick else (100, 16)
-            model = tc.learn_constraints(train.X, train.U, features=phi, ns_basis=m_ns, constraint_basis=m_l)
+            model = tc.learn_constraints(
+                train.X,
+                train.U,
+                features=phi,
+                ns_basis=m_ns,
+                constraint_basis=m_l,
+                centres="kmeans",
+                groups=groups,
+            )
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         model.save(path)
@@ -130,6 +139,7 @@ def main(argv=None) -> None:
     args.learn_seconds, args.loaded = 0.0, False
     torch.set_printoptions(precision=4)
     arm = PlanarArm()
+    args.gain, args.dt = arm.gain, arm.dt
     chain = KinematicChain(DEFAULT_URDF, ["link1", "link2", "link3", "end_effector"])
     warm_up()
 
@@ -274,6 +284,7 @@ def report(args, rows, notes, learn_rows, seconds, summary_md) -> str:
             f"; with `--cache`, models learnt earlier were loaded, the learning times above are"
             f" those of the run that learnt them (total {args.learn_seconds:.0f} s)"
         )
+    arm_gain, arm_dt = args.gain, args.dt
     return f"""# Fig. 5 — planar three-link arm: true vs learnt constraints, old and new task policy
 
 ![fig5](fig5.png)
@@ -285,9 +296,11 @@ start posture; the arm's links are drawn from the URDF chain's link frames (link
 
 Setup (paper §IV-B): one training set per task space, {N_TRAJ} trajectories × {N_STEPS_TRAIN}
 steps, seed {SEED} (`PlanarArm.generate`); NPPE/NPOE/NNCE below on a second set (seed {SEED + 1}).
-"learn a": `tc.learn_constraints(X, U, ns_basis=100, constraint_basis=50, centres="kmeans")`;
-"learn λ": `tc.learn_constraints(X, U, features=phi, ns_basis=100, constraint_basis=16)` with
-`phi(X) = arm.task(X)[1]` (rows x, z, ψ of the task Jacobian). Gain K = {1.0}, dt = 0.1, null-space
+"learn a": `tc.learn_constraints(X, U, ns_basis=100, constraint_basis=50, centres="kmeans", groups=traj)`;
+"learn λ": `tc.learn_constraints(X, U, features=phi, ns_basis=100, constraint_basis=16, centres="kmeans",
+groups=traj)` with `phi(X) = arm.task(X)[1]` (rows x, z, ψ of the task Jacobian) and `traj` the
+trajectory index of every sample (validation holds out whole trajectories). Gain K = {arm_gain},
+dt = {arm_dt}, null-space
 policy π = −q (comfort posture q* = 0), the same as in training; rollouts of {args.steps} Euler steps
 (the training trajectories' length) from the start state of training trajectory 0.
 Learnt rollouts: **form (b)** `u = (I − Ñ) J⁺K(r′ − r) + Ñπ` for "learn a" (its Ã has no task

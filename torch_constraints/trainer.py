@@ -7,7 +7,6 @@ included) is one batched solve.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -467,8 +466,6 @@ class Trainer:
             rbf_rows.append(W_t)
             E_s = self._row_cost(beta_c, W_t, Uns, Uts, prev, Phi, w)
             drop = E_w[-1] - E_s
-            if os.environ.get("TC_DEBUG"):
-                print("grow", kind, "E", E_w[-1].tolist(), "->", E_s.tolist())
             keep = growing & (drop > self.rank_rel_tol * E_w[-1]) & (drop > self.rank_abs_tol * energy)
             growing = keep
             weights.append(W_s)
@@ -583,8 +580,6 @@ class Trainer:
                 better = (rank >= 2) & (cand["val"] < self.mixed_select_ratio * ref)
             else:
                 better = cand["val"] < self.row_select_ratio * ref
-            if os.environ.get("TC_DEBUG"):
-                print(kind, "e", cand["val"].tolist(), "ref", ref.tolist(), "better", better.tolist())
             choice = torch.where(better, code, choice)
             e_best = torch.where(better, cand["val"], e_best)
         return choice
