@@ -1,0 +1,551 @@
+"""§IV-C of the paper: the AR10 hand presses remote-control buttons (Fig. 6).
+
+Per trial: 100 training and 100 test trajectories of 50 steps (``AR10Hand.generate``: the thumb
+tip moves to a random point of the remote's keypad on the temperature-*down* side, with a random
+gain; the middle finger moves in the null space to a comfort posture on the remote). Learning
+follows the paper: step 1 (eq. 6) with M = 50 k-means RBFs, then Algorithm 2 (rows from
+spherical angles, eq. 8/13) with M = 50 k-means RBFs, rank by eq. (10); validation splits hold
+out whole trajectories (``groups``). Two step-1 settings are compared (see the results file for
+why): the library's defaults, once; and ``ns_width=2.8, select_iter=100``, restarted with
+``--restarts`` seeds, keeping per trial the exact eq. (6) fit of largest energy.
+
+Then generalisation (Fig. 6, bottom row): a new task policy presses the temperature-*up*
+button, rolled out from the test start states under the learnt and the true constraints with
+:func:`torch_constraints.control.projected_policy` (form b: a thumb-tip controller through the
+full Jacobian, filtered by N~), and the same for the *down* button (a training-type task).
+
+Writes ``experiments/results/ar10.md`` and ``experiments/results/ar10.png``.
+
+    python experiments/ar10.py [--trials 20] [--batch 5] [--restarts 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from _common import RESULTS, Timer, fmt, g, machine, warm_up, write  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+import torch_constraints as tc  # noqa: E402
+from torch_constraints import control  # noqa: E402
+from torch_constraints.kinematics import KinematicChain  # noqa: E402
+from torch_constraints.objectives import eq6_residual  # noqa: E402
+from torch_constraints.systems.ar10 import (  # noqa: E402
+    BUTTON_ROTATE,
+    DEFAULT_URDF,
+    GAIN_RANGE,
+    JOINTS,
+    TARGET_ROTATE,
+    AR10Hand,
+)
+
+N_TRAJ, N_STEPS = 100, 50
+M_NS, M_ROWS = 50, 50  # the paper's RBF counts for step 1 and for the rows (§IV-C)
+DEFAULT = dict(ns_basis=M_NS, constraint_basis=M_ROWS, centres="kmeans")  # the library as is
+STEP1 = dict(ns_basis=M_NS, centres="kmeans", ns_width=2.8, select_iter=100)
+ROWS = dict(constraint_basis=M_ROWS, centres="kmeans")
+#: Generalisation rollouts: gain (the middle of the training range), steps (2x the training
+#: length, so that the middle finger, at 5 % per step, settles too), the 2 mm criterion.
+GAIN_NEW, ROLL_STEPS, CRIT = 2.0, 100, 2e-3
+#: Exact eq. (6) fits: relative cost within 10x of the best restart's, or below this.
+EQ6_EXACT = 1e-8
+NAN = math.nan
+
+# Polylines of the figure (URDF link frames, i.e. joint positions, from the wrist).
+THUMB_LINKS = [
+    "wrist",
+    "thumb_mount",
+    "thumb_base",
+    "thumb_metacarpal",
+    "thumb_flex_mount",
+    "thumb_distal",
+    "thumb_tip",
+]
+FINGERS = ("index", "middle", "ring", "little")
+
+
+def finger_links(f: str) -> list[str]:
+    return ["palm", f"{f}_proximal", f"{f}_intermediate", f"{f}_distal", f"{f}_tip"]
+
+
+class Batch:
+    """B data sets stacked along a leading batch dimension."""
+
+    def __init__(self, datas):
+        for key in ("X", "U", "N", "pi", "u_ns", "u_ts"):
+            setattr(self, key, torch.stack([getattr(d, key) for d in datas]))
+        self.q0 = torch.cat([d.q_traj[:, 0] for d in datas])  # (B * n_traj, 4)
+
+
+def relative_eq6(U_ns: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
+    """Eq. (6) of ``U_ns (B, N, Q)`` over ``sum ||u||^2``, per problem."""
+    return eq6_residual(U_ns, U, 1e-12).square().sum(-1) / U.square().sum((-1, -2))
+
+
+def step1_restarts(train: Batch, groups, restarts: int):
+    """Step 1 with seeds ``0..restarts-1``; per problem the exact fit (eq. 6 within 10x of the
+    best, or < EQ6_EXACT) of largest energy ``sum ||u~_ns||^2``. Returns the chosen ``u~_ns`` at
+    the training points, a function giving it at other points, the chosen seeds and all fits'
+    (energy, eq6) for the report."""
+    models, fits = [], []
+    for seed in range(restarts):
+        m = tc.learn_constraints(train.X, train.U, max_rank=0, groups=groups, seed=seed, **STEP1)
+        models.append(m)
+        fits.append(m.null_space_component(train.X))
+    F = torch.stack(fits)  # (K, B, N, Q)
+    cost = torch.stack([relative_eq6(f, train.U) for f in fits])  # (K, B)
+    energy = F.square().sum((-1, -2)) / train.U.square().sum((-1, -2))
+    exact = cost <= torch.clamp(10 * cost.min(0).values, min=EQ6_EXACT)
+    choice = torch.where(exact, energy, -math.inf).argmax(0)  # (B,)
+    ar = torch.arange(F.shape[1])
+
+    def predict(X: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m.null_space_component(X) for m in models])[choice, ar]
+
+    return F[choice, ar], predict, choice, energy, cost
+
+
+def width_factor(model, train: Batch) -> torch.Tensor:
+    """(B,) the step-1 RBF width a model chose, as a factor of the mean distance between centres."""
+    base = tc.RBFBasis.fit(train.X, M_NS, "kmeans", seed=0).width
+    return model.state()["ns"]["width"] / base
+
+
+def errors(N_learnt, U_ns_learnt, test: Batch) -> dict[str, torch.Tensor]:
+    """NNCE, NPPE, NPOE (eq. 14–16) per problem, on the test data."""
+    return {
+        "NNCE": tc.nnce(test.u_ns, U_ns_learnt, test.U),
+        "NPPE": tc.nppe(test.N, N_learnt, test.pi, test.U),
+        "NPOE": tc.npoe(N_learnt, test.u_ns, test.u_ts, test.U),
+    }
+
+
+def batched_projection(model, B: int):
+    """``x (B * T, 4) -> N~ (B * T, 4, 4)``: trial ``b``'s model on its block of ``T`` states."""
+
+    def fn(x: torch.Tensor) -> torch.Tensor:
+        return model.projection(x.reshape(B, -1, 4)).reshape(-1, 4, 4)
+
+    return fn
+
+
+def rollouts(hand: AR10Hand, projection, q0: torch.Tensor, button: torch.Tensor) -> torch.Tensor:
+    """(T, ROLL_STEPS + 1, 4): form (b) towards ``button`` (thumb tip; the middle tip is free)."""
+    target = torch.cat([button, torch.full((3,), NAN, dtype=button.dtype)])
+    pol = control.projected_policy(projection, hand.task, target, GAIN_NEW, hand.null_space_policy)
+    return control.rollout(q0, pol, ROLL_STEPS, hand.dt)
+
+
+def tips(hand: AR10Hand, traj: torch.Tensor) -> torch.Tensor:
+    """(T, n, 6) tip positions along trajectories ``(T, n, 4)``."""
+    return hand.chain.position(traj.reshape(-1, 4)).reshape(*traj.shape[:2], 6)
+
+
+def generalise(hand: AR10Hand, model, test: Batch, B: int) -> dict[str, dict[str, torch.Tensor]]:
+    """Per button: rollouts under learnt and true constraints from all test start states."""
+    comfort_tip = hand.chain.position(hand.q_comfort)[0, 3:]
+    out = {}
+    for name in ("down", "up"):
+        button = hand.remote.buttons[name]
+        q_true = rollouts(hand, hand.projection, test.q0, button)
+        q_learnt = rollouts(hand, batched_projection(model, B), test.q0, button)
+        p_true, p_learnt = tips(hand, q_true), tips(hand, q_learnt)
+        gap = (p_learnt[..., :3] - p_true[..., :3]).norm(dim=-1)
+        out[name] = {
+            "true": (p_true[:, -1, :3] - button).norm(dim=-1),
+            "learnt": (p_learnt[:, -1, :3] - button).norm(dim=-1),
+            "gap_final": gap[:, -1],
+            "gap_max": gap.max(1).values,
+            "middle": (p_learnt[:, -1, 3:] - comfort_tip).norm(dim=-1),
+            "middle_q": (q_learnt[:, -1, 2:] - hand.q_comfort[2:]).norm(dim=-1),
+            "middle_true": (p_true[:, -1, 3:] - comfort_tip).norm(dim=-1),
+            "q_true": q_true,
+            "q_learnt": q_learnt,
+        }
+    return out
+
+
+# ------------------------------------------------------------------------------------- figure
+def draw_chain(hand: AR10Hand) -> KinematicChain:
+    links = THUMB_LINKS + [lk for f in FINGERS for lk in finger_links(f)]
+    links = list(dict.fromkeys(links))
+    qc = hand.q_comfort
+    # The other fingers (not in the state) are drawn at the middle finger's comfort posture.
+    q_fixed = {
+        f"{f}_{j}": float(qc[2 + k]) for f in FINGERS if f != "middle" for k, j in enumerate(("mcp", "pip"))
+    }
+    return KinematicChain(DEFAULT_URDF, links, joints=list(JOINTS), q_fixed=q_fixed)
+
+
+def draw_hand(
+    ax, chain: KinematicChain, q: torch.Tensor, axes, color, lw=2.0, alpha=1.0, others=True, ls="-"
+) -> None:
+    """Links of the thumb and fingers at ``q`` (4,), projected on coordinates ``axes``."""
+    P = chain.transforms(q)[0, :, :3, 3]
+    idx = {name: i for i, name in enumerate(chain.end_links)}
+    lines = [THUMB_LINKS, ["wrist", "palm"], finger_links("middle")]
+    if others:
+        lines += [finger_links(f) for f in FINGERS if f != "middle"]
+    for k, line in enumerate(lines):
+        pts = P[[idx[n] for n in line]][:, axes] * 1000
+        c = color if k < 3 else "0.75"
+        ax.plot(
+            pts[:, 0],
+            pts[:, 1],
+            ls,
+            marker="o",
+            color=c,
+            lw=lw if k < 3 else 1.2,
+            ms=2.5,
+            alpha=alpha,
+            zorder=3,
+        )
+
+
+def draw_remote(ax, hand: AR10Hand, view: str, new: str) -> None:
+    r = hand.remote
+    kw = dict(fc="0.93", ec="0.4", lw=1, zorder=0)
+    if view == "face":
+        ax.add_patch(
+            Rectangle((r.x[0] * 1e3, r.z[0] * 1e3), (r.x[1] - r.x[0]) * 1e3, (r.z[1] - r.z[0]) * 1e3, **kw)
+        )
+    else:
+        ax.add_patch(
+            Rectangle((r.z[0] * 1e3, r.face_y * 1e3), (r.z[1] - r.z[0]) * 1e3, r.thickness * 1e3, **kw)
+        )
+    s = r.button_size * 1e3
+    for name, c in r.buttons.items():
+        a, b = (c[0], c[2]) if view == "face" else (c[2], c[1])
+        colour = "tab:orange" if name == new else "tab:blue"
+        if view == "face":
+            ax.add_patch(
+                Rectangle((a * 1e3 - s / 2, b * 1e3 - s / 2), s, s, fc=colour, ec="k", alpha=0.6, zorder=1)
+            )
+            ax.text(
+                a * 1e3,
+                b * 1e3 - s,
+                "▼ down" if name == "down" else "▲ up",
+                ha="center",
+                va="top",
+                fontsize=7,
+            )
+        else:
+            ax.add_patch(
+                Rectangle((a * 1e3 - s / 2, b * 1e3), s, 1.5, fc=colour, ec="k", alpha=0.6, zorder=1)
+            )
+
+
+def figure(hand: AR10Hand, gen: dict, path) -> None:
+    chain = draw_chain(hand)
+    fig, axes = plt.subplots(2, 2, figsize=(13, 10.5), gridspec_kw={"width_ratios": [1, 1.75]})
+    titles = {
+        "down": "training-type task: press ▼ (temperature down)",
+        "up": "new task: press ▲ (temperature up)",
+    }
+    for i, name in enumerate(("down", "up")):
+        q_t, q_l = gen[name]["q_true"][0], gen[name]["q_learnt"][0]  # trial 0, test trajectory 0
+        p_t, p_l = tips(hand, q_t[None])[0] * 1e3, tips(hand, q_l[None])[0] * 1e3
+        for j, (view, ax_idx) in enumerate((("face", [0, 2]), ("side", [2, 1]))):
+            ax = axes[i, j]
+            draw_remote(ax, hand, view, name)
+            draw_hand(ax, chain, q_t[0], ax_idx, "0.6", lw=1.5, alpha=0.8)
+            draw_hand(ax, chain, q_t[-1], ax_idx, "k", others=False)
+            draw_hand(ax, chain, q_l[-1], ax_idx, "tab:red", lw=1.2, others=False, ls="--")
+            a, b = ax_idx
+            for P, c, ls, lab in ((p_t, "k", "-", "true A"), (p_l, "tab:red", "--", "learnt Ã")):
+                ax.plot(P[:, a], P[:, b], ls, color=c, lw=1.8, label=f"thumb tip, {lab}", zorder=4)
+                ax.plot(P[:, 3 + a], P[:, 3 + b], ls, color=c, lw=1.0, alpha=0.7, zorder=4)
+            ax.plot(p_t[0, a], p_t[0, b], "o", mfc="none", mec="k", ms=6, zorder=5)  # thumb tip at start
+            btn = hand.remote.buttons[name] * 1e3
+            ax.plot(btn[a], btn[b], "*", color="tab:green", ms=12, zorder=5)
+            ax.set_aspect("equal")
+            ax.grid(True, alpha=0.3)
+            if view == "face":
+                ax.set_xlabel("x (mm, across the palm)")
+                ax.set_ylabel("z (mm, along the fingers)")
+                ax.set_xlim(-100, 35)
+                ax.set_ylim(-5, 235)
+            else:
+                ax.set_xlabel("z (mm, along the fingers)")
+                ax.set_ylabel("y (mm, palm normal; remote below)")
+                ax.set_xlim(-5, 235)
+                ax.set_ylim(100, -8)
+            d = gen[name]
+            ax.set_title(
+                f"{titles[name]}, {'face' if view == 'face' else 'side'} view\n"
+                f"thumb tip to button at the end: true {d['true'][0] * 1e3:.2f} mm, "
+                f"learnt {d['learnt'][0] * 1e3:.2f} mm",
+                fontsize=9,
+            )
+            if i == 0 and j == 0:
+                ax.legend(fontsize=8, loc="lower left")
+    fig.suptitle(
+        "AR10 hand (§IV-C, Fig. 6): thumb-tip paths under the true (black) and learnt (red) constraints, "
+        f"{ROLL_STEPS} steps;\ngrey: start posture (○ thumb tip); thick lines: thumb and middle finger "
+        "at the end; thin: middle-tip path; ★ target button",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
+# ------------------------------------------------------------------------------------- main
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--batch", type=int, default=5, help="trials per batched call")
+    ap.add_argument("--restarts", type=int, default=3, help="step-1 seeds per trial")
+    ap.add_argument("--out", default="ar10")
+    # One thread: on a busy 2-core machine two intra-op threads made FK and the solvers up to
+    # 10x slower (as tests/conftest.py notes); batching trials uses the core well enough.
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    warm_up()
+    hand = AR10Hand()
+    with Timer() as t_gen:
+        trains = hand.generate_many([2 * i for i in range(args.trials)], N_TRAJ, N_STEPS)
+        tests = hand.generate_many([2 * i + 1 for i in range(args.trials)], N_TRAJ, N_STEPS)
+    print(f"data: {args.trials} x 2 sets of {N_TRAJ} x {N_STEPS} in {t_gen.seconds:.1f} s", flush=True)
+    groups = trains[0].traj
+    res = {"default": [], "restarts": []}
+    sec = {"default": 0.0, "step1": 0.0, "rows": 0.0, "gen": 0.0}
+    picks, gens = [], []
+    for start in range(0, args.trials, args.batch):
+        ids = range(start, min(start + args.batch, args.trials))
+        B = len(ids)
+        train, test = Batch([trains[i] for i in ids]), Batch([tests[i] for i in ids])
+        with Timer() as t0:  # the library as is: one call, step 1 with its defaults
+            m0 = tc.learn_constraints(train.X, train.U, groups=groups, **DEFAULT)
+        e0 = errors(m0.projection(test.X), m0.null_space_component(test.X), test)
+        res["default"].append({**e0, "rank": m0.ranks, "width": width_factor(m0, train)})
+        with Timer() as t1:
+            U_ns, predict, choice, energy, cost = step1_restarts(train, groups, args.restarts)
+        with Timer() as t2:
+            m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **ROWS)
+        e = errors(m.projection(test.X), predict(test.X), test)
+        res["restarts"].append({**e, "rank": m.ranks})
+        picks.append((choice, energy, cost))
+        with Timer() as t3:
+            gens.append(generalise(hand, m, test, B))
+        for k, t in (("default", t0), ("step1", t1), ("rows", t2), ("gen", t3)):
+            sec[k] += t.seconds
+        print(
+            f"trials {ids.start}-{ids.stop - 1}: default {t0.seconds:.0f} s ranks {m0.ranks.tolist()} "
+            f"NPPE med {g(e0['NPPE'].median())}; restarts {t1.seconds:.0f} + rows {t2.seconds:.0f} s "
+            f"ranks {m.ranks.tolist()} NPPE med {g(e['NPPE'].median())} (seeds {choice.tolist()}); "
+            f"rollouts {t3.seconds:.0f} s",
+            flush=True,
+        )
+    merged = {k: {m: torch.cat([e[m] for e in v]) for m in v[0]} for k, v in res.items()}
+    gen = {
+        name: {k: torch.cat([gg[name][k] for gg in gens]) for k in gens[0][name] if not k.startswith("q_")}
+        for name in ("down", "up")
+    }
+    for name in gen:  # the figure's trajectories: trial 0 (first batch), test trajectory 0
+        gen[name]["q_true"], gen[name]["q_learnt"] = gens[0][name]["q_true"], gens[0][name]["q_learnt"]
+    figure(hand, gen, RESULTS / f"{args.out}.png")
+    write(f"{args.out}.md", report(args, hand, merged, gen, picks, sec, t_gen.seconds))
+
+
+def rank_counts(r: torch.Tensor) -> str:
+    vals, cnt = torch.unique(r, return_counts=True)
+    return ", ".join(f"{int(v)}: {int(c)}" for v, c in zip(vals, cnt, strict=True))
+
+
+def settings_table(hand: AR10Hand) -> str:
+    """The paper's setting beside ours, as Markdown rows."""
+    tlo, thi = (hand.thumb_on_face(torch.tensor(TARGET_ROTATE))[1][:, 0] * 1e3).tolist()
+    c = hand.chain.position(hand.q_comfort)[0, 3:] * 1e3
+    rows = [
+        ("state, action", "x = q ∈ R⁴ (thumb 2, middle finger 2 joints), u = q̇",
+         "`thumb_rotate, thumb_flex, middle_mcp, middle_pip` of `urdf/ar10.urdf` "
+         "(`middle_dip` = 0.49 `middle_pip` + 0.16)"),
+        ("constraint", "A = ΛJ ∈ R³ˣ⁴; J ∈ R⁶ˣ⁴ of the thumb and middle tips; Λ: thumb tip x, y, z",
+         "the same (`AR10Hand.task`, `LAMBDA`)"),
+        ("start states", "q1 ~ U[-115°, -45°], q2 ~ U[20°, 120°], q3 ~ U[0°, 80°], q4 ~ U[-100°, 60°] "
+         "(\"within its joint limit\")",
+         "those intervals mapped affinely onto the URDF limits: uniform in "
+         "[0.85, 2.15] × [0.34, 1.5] × [0.17, 1.57]² rad"),
+        ("task policy", "thumb tip to a random point on the remote, speed varied per trajectory",
+         f"b = k (r* − r_thumb), k ~ U{list(GAIN_RANGE)} per trajectory, r* on the remote's face, "
+         f"thumb-side half of the keypad (x ∈ [{tlo:.1f}, {thi:.1f}] mm)"),
+        ("null-space policy", "middle finger to a comfort posture resting on the top of the remote",
+         f"π = −(q − q*); at q* the middle tip rests on the face at ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm"),
+        ("data", "100 training, 100 test trajectories",
+         f"100 + 100 trajectories × {N_STEPS} steps, Δt = {hand.dt} (5000 points each)"),
+        ("step 1", "M = 50 Gaussian RBFs, k-means centres, width = mean distance between centres",
+         "`ns_basis=50, centres=\"kmeans\"`; width: see below"),
+        ("rows", "Algorithm 2, M = 50 RBFs, eq. (8)",
+         "`constraint_basis=50, centres=\"kmeans\"`, library defaults (`row_model=\"auto\"`, "
+         "rows by eq. 8, rank by eq. 10)"),
+        ("generalisation", "a new task policy presses the other button",
+         "the ▲ button, form (b) of `control.projected_policy`, from the 100 test start states "
+         "of every trial"),
+    ]  # fmt: skip
+    return "\n".join(f"| {a} | {b} | {c} |" for a, b, c in rows)
+
+
+def report(args, hand, merged, gen, picks, sec, gen_seconds) -> str:
+    T = args.trials
+    rows = []
+    labels = {
+        "default": 'library defaults, one call (step 1: `ns_width="auto"`, `select_iter=30`)',
+        "restarts": f"step 1: `ns_width=2.8, select_iter=100`, largest exact fit of {args.restarts} seeds",
+    }
+    for key, e in merged.items():
+        ok = (e["rank"] == 2).double().mean().item()
+        rows.append(
+            f"| {labels[key]} | {fmt(e['NNCE'], 1)} | {fmt(e['NPPE'], 1)} | {fmt(e['NPOE'], 1)} "
+            f"| {ok:.0%} | {rank_counts(e['rank'])} |"
+        )
+    e, d0 = merged["restarts"], merged["default"]
+    rank_ok = (e["rank"] == 2).double().mean().item()
+    nppe_med = e["NPPE"].median().item()
+    choice = torch.cat([p[0] for p in picks])
+    energy = torch.cat([p[1] for p in picks], 1)  # (K, T)
+    seed_counts = ", ".join(f"seed {k}: {int((choice == k).sum())}" for k in range(args.restarts))
+    wvals, wcnt = torch.unique(d0["width"].round(decimals=2), return_counts=True)
+    width_md = ", ".join(f"{v:g}: {int(c)}" for v, c in zip(wvals.tolist(), wcnt.tolist(), strict=True))
+    low = (energy < 0.9 * energy.max(0).values).double().mean(1)  # well below the best: partial fit
+    low_md = ", ".join(f"seed {k}: {v:.0%}" for k, v in enumerate(low.tolist()))
+
+    def stat(x, unit=1e3):
+        return f"{g(x.median() * unit)} / {g(x.max() * unit)}"
+
+    gen_rows, fracs = [], {}
+    for name, label in (("down", "▼ down (training-type target)"), ("up", "▲ up (new, unseen target)")):
+        d = gen[name]
+        frac = (d["learnt"] <= CRIT).double().mean().item()
+        frac_t = (d["true"] <= CRIT).double().mean().item()
+        mid = (d["middle"] <= CRIT).double().mean().item()
+        gen_rows.append(
+            f"| {label} | {stat(d['true'])} ({frac_t:.0%}) | {stat(d['learnt'])} ({frac:.0%}) "
+            f"| {stat(d['gap_final'])} | {stat(d['gap_max'])} | {stat(d['middle'])} ({mid:.0%}) "
+            f"| {stat(d['middle_q'], 1.0)} |"
+        )
+        fracs[name] = (frac, mid)
+    up_frac, up_mid = fracs["up"]
+    r = hand.remote
+    bd, bu = (r.buttons[k] * 1e3 for k in ("down", "up"))
+    thi = hand.thumb_on_face(torch.tensor(TARGET_ROTATE[1:]))[1][0, 0] * 1e3
+    n_roll = len(gen["up"]["learnt"])
+    d_rank = (d0["rank"] == 2).double().mean().item()
+
+    def mark(ok: bool) -> str:
+        return "✓" if ok else "✗"
+
+    face = f"x ∈ [{r.x[0] * 1e3:.0f}, {r.x[1] * 1e3:.0f}], z ∈ [{r.z[0] * 1e3:.0f}, {r.z[1] * 1e3:.0f}]"
+    down = f"({bd[0]:.1f}, {bd[1]:.1f}, {bd[2]:.1f}) (`thumb_rotate` = {BUTTON_ROTATE['down']})"
+    up = f"({bu[0]:.1f}, {bu[1]:.1f}, {bu[2]:.1f}) (`thumb_rotate` = {BUTTON_ROTATE['up']})"
+    cmd = f"python experiments/ar10.py --trials {T} --batch {args.batch} --restarts {args.restarts}"
+    cmd += f" --threads {args.threads}" if args.threads != 1 else ""
+    per_trial = (sec["step1"] + sec["rows"]) / T
+    return f"""# AR10 hand (§IV-C, Fig. 6) — learnt task space of remote-control button pressing
+
+![ar10](ar10.png)
+
+Test-set errors are **absolute** (eq. 14–16 as defined, *not* ×10⁻²), **mean ± s.d. (median)**
+over **{T} trials** of the whole experiment (new training and test data per trial: seeds 2i and
+2i+1 of `AR10Hand.generate`, 100 + 100 trajectories × {N_STEPS} steps). The paper reports no
+numbers for this experiment (only Fig. 6), so there is no "paper" column of results; its
+settings are listed beside ours. Made by `{cmd}` ({machine()}).
+
+| setting | paper (§IV-C) | here |
+|---|---|---|
+{settings_table(hand)}
+
+Remote (wrist frame, mm): the hand is palm-down over the remote; its button face is the plane
+y = {r.face_y * 1e3:.0f} (facing the palm), {face}, {r.thickness * 1e3:.0f} mm thick. The
+two buttons lie where the thumb tip (two joints: it reaches only a 2-D surface) crosses that
+face: ▼ down at {down}, ▲ up at {up}; the training targets stop {bu[0] - thi:.1f} mm short of ▲.
+See `torch_constraints/systems/ar10.py` for all choices.
+
+## Learnt constraint (test data, {T} trials)
+
+| step 1 | NNCE | NPPE | NPOE | rank 2 | ranks (value: trials) |
+|---|---|---|---|---|---|
+{chr(10).join(rows)}
+
+Seconds for all {T} trials (CPU, batched {args.batch} per call): library defaults
+{sec["default"]:.0f} s (one call, both steps); step 1 with restarts {sec["step1"]:.0f} s, rows
+{sec["rows"]:.0f} s, i.e. {per_trial:.0f} s per trial; data generation {gen_seconds:.0f} s;
+rollouts {sec["gen"]:.0f} s.
+
+### Why the rank is 2, not 3
+
+A = ΛJ has three rows (the thumb tip's x, y, z) but only the two thumb joints move the thumb
+tip: A = [J_thumb 0] with J_thumb ∈ R³ˣ² of full column rank (its smallest singular value is
+≥ 0.02 m/rad over the joint limits), so rank A = 2 and its third singular value is exactly 0.
+The task space the data reveal is A's 2-D row space, the thumb joints, and N = I − A⁺A =
+diag(0, 0, 1, 1) at every state (the ground truth uses `pinv` with `rtol=1e-10`). Three learnt
+rows would claim a middle-finger direction for the task as well. Algorithm 2 learns orthonormal
+rows, so a correct Ã has 2 rows spanning the thumb joints; Ñ = I − Ã⁺Ã is then the true N
+whichever basis of that row space it found. Such an Ã is not A (3 rows, metres per radian);
+what matters, and what NPPE/NPOE measure, is N.
+
+### Why step 1 needs restarts here (a limitation of eq. 6 for this system)
+
+With N constant and separated (thumb | middle finger), eq. (6) has a whole family of exact
+solutions: for *any* projector P(x) inside the middle-finger plane, ũ = P(x) u satisfies
+ũ·(u − ũ) = 0 at every point, and it is a function of the state because the middle finger's
+motion u_mid = −(q_mid − q*_mid) is one (the thumb's is not: it depends on each trajectory's
+target and gain). The true u_ns = u_mid is the member of **largest energy**; P of rank 1 gives
+about half of it, and such a fit implies a rank-3 task space (thumb + one middle-finger
+direction) that explains the data exactly as well. The library ranks step-1 candidates by
+held-out eq. (6) and breaks ties by energy only within 1e-12 (normalised units); held-out scores
+of the exact family stall at 1e-12 .. 1e-9, and lower-energy members tend to score lower (their
+RBF error scales with their size), so the library's default step 1 often returns a rank-1 or
+"partial" member — the first row of the table (median NNCE {g(d0["NNCE"].median())}; a rank-1
+member gives about 0.17). Workaround (this script only; no library change): step 1 with
+`ns_width=2.8`, the widest factor of the library's `"auto"` list (held-out eq. 6 on the training
+data made `"auto"` choose, in the first row's trials — factor: trials — {width_md}; the paper's
+width, the mean distance between centres, is factor 1) and `select_iter=100` (candidates
+converged further before they are ranked), run with seeds 0..{args.restarts - 1}; per trial the
+fit with relative training eq. (6) ≤ max(10 × best, {EQ6_EXACT:g}) and the **largest** Σ‖ũ‖² is
+kept (Occam: the largest null-space motion is the smallest task space). Chosen: {seed_counts}.
+Share of trials in which a seed's fit had < 90 % of the best energy (a partial or rank-1
+member): {low_md}. All these choices use training data only.
+
+## Generalisation: pressing the other button (form b)
+
+Rollouts of {ROLL_STEPS} Euler steps (Δt = {hand.dt}, gain {GAIN_NEW}, π as in training) from all
+{n_roll} test start states ({T} trials × 100), under the learnt Ñ (`projected_policy(model,
+hand.task, target, ...)`: u = (I − Ñ) J⁺K(r′ − r) + Ñπ, J the 6 × 4 Jacobian of both tips, the
+middle tip's target NaN = free) and under the true N (the same law with N, which equals
+A⁺b′ + Nπ). Values in mm, **median / max** over the rollouts; in brackets the share within
+{CRIT * 1e3:.0f} mm. "Gap": thumb-tip distance between the learnt and the true rollout (at the
+end; max over the path). "Middle": the middle tip's distance from its comfort position at the
+end (learnt rollout) and ‖q_mid − q*_mid‖ (rad).
+
+| target | thumb tip to button, true | learnt | gap, final | gap, max | middle tip to comfort | ‖q_mid − q*‖ |
+|---|---|---|---|---|---|---|
+{chr(10).join(gen_rows)}
+
+## Acceptance checks
+
+* learnt rank 2 in {rank_ok:.0%} of {T} trials (≥ 95 %): {mark(rank_ok >= 0.95)}
+* NPPE median {g(nppe_med)} ≤ 1e-2 on test data: {mark(nppe_med <= 1e-2)}
+* ▲ button within 2 mm under the learnt constraints in {up_frac:.0%} of {n_roll} rollouts
+  (≥ 95 %): {mark(up_frac >= 0.95)}
+* middle finger at its comfort posture (tip within 2 mm) in {up_mid:.0%} of the ▲ rollouts:
+  {mark(up_mid >= 0.95)}
+* for comparison, the library defaults: rank 2 in {d_rank:.0%}, NPPE median {g(d0["NPPE"].median())}
+
+The figure shows trial 0 from test trajectory 0's start state: the hand (links from the URDF's
+FK via `KinematicChain.transforms`; index, ring and little finger in light grey at the middle
+finger's comfort posture), the remote and its buttons, in a face view (x–z, seen from the palm)
+and a side view (z–y, remote below), for the ▼ press (top) and the new ▲ press (bottom).
+"""
+
+
+if __name__ == "__main__":
+    main()
