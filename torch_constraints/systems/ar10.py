@@ -74,6 +74,7 @@ from pathlib import Path
 import torch
 
 from torch_constraints.kinematics import KinematicChain
+from torch_constraints.systems._euler import euler_records
 
 __all__ = [
     "DEFAULT_URDF",
@@ -379,17 +380,9 @@ class AR10Hand:
         kw = dict(dtype=self.dtype, device=self.device)
         r_target = torch.as_tensor(r_target, **kw).expand(T, 3).clone()
         gain = torch.as_tensor(gain, **kw).reshape(-1).expand(T).clone()
-        qs, recs = [q], []
-        for _ in range(n_steps):
-            rec = self.policy(q, r_target, gain, constraint)
-            rec["X"] = q
-            recs.append(rec)
-            q = q + self.dt * rec["u"]
-            qs.append(q)
-
-        def stack(key: str) -> torch.Tensor:  # (n_steps, T, ...) -> (T * n_steps, ...)
-            x = torch.stack([rec[key] for rec in recs], dim=1)
-            return x.reshape(T * n_steps, *x.shape[2:])
+        stack, q_traj = euler_records(
+            lambda q: self.policy(q, r_target, gain, constraint), q, n_steps, self.dt
+        )
 
         ar = torch.arange(T, device=self.device)
         return AR10Data(
@@ -406,7 +399,7 @@ class AR10Hand:
             gain=gain,
             traj=ar.repeat_interleave(n_steps),
             step=torch.arange(n_steps, device=self.device).repeat(T),
-            q_traj=torch.stack(qs, dim=1),
+            q_traj=q_traj,
             Lambda=self.Lambda.clone(),
             dt=self.dt,
         )

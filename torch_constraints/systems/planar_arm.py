@@ -37,6 +37,7 @@ from pathlib import Path
 import torch
 
 from torch_constraints.kinematics import KinematicChain
+from torch_constraints.systems._euler import euler_records
 
 __all__ = [
     "DEFAULT_URDF",
@@ -247,17 +248,9 @@ class PlanarArm:
         T = q.shape[0]
         r_target = torch.as_tensor(r_target, dtype=self.dtype, device=self.device)
         r_target = r_target.expand(T, 3).clone()
-        qs, recs = [q], []
-        for _ in range(n_steps):
-            rec = self.policy(q, r_target, selection, constraint)
-            rec["X"] = q
-            recs.append(rec)
-            q = q + self.dt * rec["u"]
-            qs.append(q)
-
-        def stack(key: str) -> torch.Tensor:  # (n_steps, T, ...) -> (T * n_steps, ...)
-            x = torch.stack([rec[key] for rec in recs], dim=1)
-            return x.reshape(T * n_steps, *x.shape[2:])
+        stack, q_traj = euler_records(
+            lambda q: self.policy(q, r_target, selection, constraint), q, n_steps, self.dt
+        )
 
         X = stack("X")
         ar = torch.arange(T, device=self.device)
@@ -274,7 +267,7 @@ class PlanarArm:
             r_target=r_target,
             traj=ar.repeat_interleave(n_steps),
             step=torch.arange(n_steps, device=self.device).repeat(T),
-            q_traj=torch.stack(qs, dim=1),
+            q_traj=q_traj,
             selection=selection,
             Lambda=SELECTIONS[selection].to(dtype=self.dtype, device=self.device),
             gain=self.gain,

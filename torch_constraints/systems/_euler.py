@@ -1,0 +1,32 @@
+"""Explicit-Euler recording shared by the simulated systems."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+
+def euler_records(
+    step: Callable[[torch.Tensor], dict[str, torch.Tensor]], q: torch.Tensor, n_steps: int, dt: float
+) -> tuple[Callable[[str], torch.Tensor], torch.Tensor]:
+    """Run ``q <- q + dt * u`` for ``n_steps`` from ``q (T, D)``, where ``step(q)`` returns a
+    dict of per-trajectory records with the action under ``"u"``.
+
+    Returns ``stack(key)``, the records of ``key`` (and ``"X"``, the states) as
+    ``(T * n_steps, ...)`` trajectory-major, and the states ``(T, n_steps + 1, D)``.
+    """
+    qs, recs = [q], []
+    for _ in range(n_steps):
+        rec = step(q)
+        rec["X"] = q
+        recs.append(rec)
+        q = q + dt * rec["u"]
+        qs.append(q)
+    T = qs[0].shape[0]
+
+    def stack(key: str) -> torch.Tensor:  # (n_steps, T, ...) -> (T * n_steps, ...)
+        x = torch.stack([rec[key] for rec in recs], dim=1)
+        return x.reshape(T * n_steps, *x.shape[2:])
+
+    return stack, torch.stack(qs, dim=1)
