@@ -439,6 +439,7 @@ def report(args, hand, merged, gen, picks, sec, gen_seconds) -> str:
     thi = hand.thumb_on_face(torch.tensor(TARGET_ROTATE[1:]))[1][0, 0] * 1e3
     n_roll = len(gen["up"]["learnt"])
     d_rank = (d0["rank"] == 2).double().mean().item()
+    n_bad = int((d0["rank"] != 2).sum())
 
     def mark(ok: bool) -> str:
         return "✓" if ok else "✗"
@@ -503,9 +504,10 @@ about half of it, and such a fit implies a rank-3 task space (thumb + one middle
 direction) that explains the data exactly as well. The library ranks step-1 candidates by
 held-out eq. (6) and breaks ties by energy only within 1e-12 (normalised units); held-out scores
 of the exact family stall at 1e-12 .. 1e-9, and lower-energy members tend to score lower (their
-RBF error scales with their size), so the library's default step 1 often returns a rank-1 or
-"partial" member — the first row of the table (median NNCE {g(d0["NNCE"].median())}; a rank-1
-member gives about 0.17). Workaround (this script only; no library change): step 1 with
+RBF error scales with their size), so the library's default step 1 can return a rank-1 or
+"partial" member — the first row of the table: rank ≠ 2 in {n_bad} of {T} trials, mean NNCE
+{g(d0["NNCE"].mean())} (a rank-1 member gives about 0.17).
+Workaround (this script only; no library change): step 1 with
 `ns_width=2.8`, the widest factor of the library's `"auto"` list (held-out eq. 6 on the training
 data made `"auto"` choose, in the first row's trials — factor: trials — {width_md}; the paper's
 width, the mean distance between centres, is factor 1) and `select_iter=100` (candidates

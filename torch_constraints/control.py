@@ -22,12 +22,14 @@ Nothing here is specific to a robot: the task is given by ``task_fn``, a callabl
 Jacobian). Rollouts need ``P == Q`` (state ``x = q``, action ``u = qdot``).
 
 Why form (b) is right for the true ``N``: with ``A = Lam J`` and ``J J^+ = I`` (``J`` of full
-row rank: invertible for the arm, ``R = Q = 3``; the hand's 3x4 thumb Jacobian away from
-singularities), ``(I - N) J^+ = A^+ A J^+ = A^+ Lam J J^+ = A^+ Lam``, so form (b) equals
+row rank: invertible for the arm, ``R = Q = 3``), ``(I - N) J^+ = A^+ A J^+ = A^+ Lam J J^+ =
+A^+ Lam``, so form (b) equals
 ``A^+ Lam K (r' - r) + N pi`` — eq. (2) with ``b' = Lam K (r' - r)``, i.e. form (a). The same
 algebra holds for a learnt ``A~ = Lam~ J`` (Algorithm 1), so for such models the two forms
-give the same ``u``; they differ where ``J`` loses row rank (singular configurations, or
-``R > Q``), and for Algorithm 2 models only form (b) applies.
+give the same ``u``; they may differ where ``J`` loses row rank (singular configurations,
+``R > Q``, or the AR10 hand, whose 3x4 thumb-tip Jacobian has rank 2 everywhere: form (b)
+still equals the ground truth there, tested in ``tests/test_ar10_system.py``), and for
+Algorithm 2 models only form (b) applies.
 
 Targets: ``target`` is ``(R,)`` or ``(M, R)`` (one row per trajectory); a ``NaN`` entry marks a
 coordinate that is not controlled (its error is taken as 0), e.g. ``(-1, 2, nan)`` for an
