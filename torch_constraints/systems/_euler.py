@@ -3,8 +3,32 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
+
+
+@dataclass
+class TrajectoryData:
+    """Fields every simulated trajectory set has (``M`` points, trajectory-major); the systems'
+    data classes add their settings and document the shapes."""
+
+    X: torch.Tensor
+    U: torch.Tensor
+    A: torch.Tensor
+    N: torch.Tensor
+    pi: torch.Tensor
+    u_ns: torch.Tensor
+    u_ts: torch.Tensor
+    b: torch.Tensor
+    r: torch.Tensor
+    r_target: torch.Tensor
+    traj: torch.Tensor
+    step: torch.Tensor
+    q_traj: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.X.shape[0]
 
 
 def euler_records(

@@ -74,7 +74,7 @@ from pathlib import Path
 import torch
 
 from torch_constraints.kinematics import KinematicChain
-from torch_constraints.systems._euler import euler_records
+from torch_constraints.systems._euler import TrajectoryData, euler_records
 
 __all__ = [
     "DEFAULT_URDF",
@@ -152,7 +152,7 @@ class Remote:
 
 
 @dataclass
-class AR10Data:
+class AR10Data(TrajectoryData):
     """Generated data; ``M = n_traj * n_steps`` points ordered trajectory-major.
 
     Attributes (float tensors unless noted):
@@ -168,25 +168,9 @@ class AR10Data:
         Lambda (3, 6), dt: generation settings.
     """
 
-    X: torch.Tensor
-    U: torch.Tensor
-    A: torch.Tensor
-    N: torch.Tensor
-    pi: torch.Tensor
-    u_ns: torch.Tensor
-    u_ts: torch.Tensor
-    b: torch.Tensor
-    r: torch.Tensor
-    r_target: torch.Tensor
     gain: torch.Tensor
-    traj: torch.Tensor
-    step: torch.Tensor
-    q_traj: torch.Tensor
     Lambda: torch.Tensor
     dt: float
-
-    def __len__(self) -> int:
-        return self.X.shape[0]
 
 
 class AR10Hand:

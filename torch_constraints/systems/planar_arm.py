@@ -37,7 +37,7 @@ from pathlib import Path
 import torch
 
 from torch_constraints.kinematics import KinematicChain
-from torch_constraints.systems._euler import euler_records
+from torch_constraints.systems._euler import TrajectoryData, euler_records
 
 __all__ = [
     "DEFAULT_URDF",
@@ -80,7 +80,7 @@ def selection_rows(selection: str) -> torch.Tensor:
 
 
 @dataclass
-class PlanarArmData:
+class PlanarArmData(TrajectoryData):
     """Generated data; ``M = n_traj * n_steps`` points ordered trajectory-major.
 
     Attributes (float tensors unless noted):
@@ -96,26 +96,10 @@ class PlanarArmData:
         selection, Lambda (3, 3), gain, dt: generation settings.
     """
 
-    X: torch.Tensor
-    U: torch.Tensor
-    A: torch.Tensor
-    N: torch.Tensor
-    pi: torch.Tensor
-    u_ns: torch.Tensor
-    u_ts: torch.Tensor
-    b: torch.Tensor
-    r: torch.Tensor
-    r_target: torch.Tensor
-    traj: torch.Tensor
-    step: torch.Tensor
-    q_traj: torch.Tensor
     selection: str
     Lambda: torch.Tensor
     gain: float
     dt: float
-
-    def __len__(self) -> int:
-        return self.X.shape[0]
 
 
 class PlanarArm:
