@@ -5,9 +5,11 @@ Implements Lin, Ray & Howard, "Learning Task Constraints in Operational Space Fo
 (eq. 6), the constraint matrix ``A(x)`` row by row (Alg. 1/2) and its rank (eq. 10).
 """
 
-from . import metrics, objectives
+from . import io, metrics, objectives
 from .api import FORMAT_VERSION, LearnedConstraints, learn_constraints, load
 from .basis import RBFBasis
+from .evaluation import evaluate
+from .io import read_recording
 from .metrics import nnce, npoe, nppe
 from .spherical import angles_to_unit, unit_to_angles
 from .trainer import Trainer
@@ -18,6 +20,9 @@ __all__ = [
     "RBFBasis",
     "Trainer",
     "angles_to_unit",
+    "evaluate",
+    "io",
+    "read_recording",
     "learn_constraints",
     "load",
     "metrics",

@@ -16,7 +16,7 @@ from torch import Tensor
 from .basis import CENTRES, RBFBasis
 from .models import OBJECTIVES, ConstraintModel, NullSpaceComponent
 from .solvers import SOLVERS
-from .trainer import Trainer, TrainInfo
+from .trainer import Trainer
 
 __all__ = ["learn_constraints", "LearnedConstraints", "load", "FORMAT_VERSION"]
 
@@ -107,6 +107,8 @@ class LearnedConstraints:
     ):
         self._ns, self._cm, self.batched, self.config = ns, cm, batched, config
         self._eq10, self._ns_cost, self._user_features = eq10, ns_cost, features
+        #: the tensorboard run folder of training (``log_dir=``), else ``None``
+        self.run_dir: str | None = None
 
     # -- shapes and ranks
     @property
@@ -361,6 +363,7 @@ def learn_constraints(
     dtype: torch.dtype = torch.float64,
     device: str | torch.device | None = None,
     log_dir: str | os.PathLike | None = None,
+    run_name: str | None = None,
     progress: bool = False,
     **trainer_options,
 ) -> LearnedConstraints:
@@ -391,8 +394,11 @@ def learn_constraints(
             data (neighbouring samples of one trajectory look alike to a random split).
         seed: seeds every random choice; the same seed gives the same model.
         dtype, device: of the computation (inputs are converted).
-        log_dir: write tensorboard logs there.
-        progress: show progress bars.
+        log_dir: write tensorboard logs to the run folder ``log_dir/run_name`` (see
+            :mod:`torch_constraints.monitor` for the tags); ``model.run_dir`` names it.
+        run_name: the run's folder name (default: time stamp, algorithm and batch size; a
+            suffix keeps runs of the same name apart).
+        progress: show tqdm progress bars (step 1, rank steps).
         **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options.
 
     Returns:
@@ -466,11 +472,14 @@ def learn_constraints(
 
     groups = _check_groups(groups, X.shape[1])
 
-    writer = None
+    writer = run_dir = None
     if log_dir is not None:
         from torch.utils.tensorboard import SummaryWriter
 
-        writer = SummaryWriter(log_dir=str(log_dir))
+        from .monitor import new_run_dir
+
+        run_dir = new_run_dir(log_dir, run_name, algorithm=1 if phi is not None else 2, batch=B)
+        writer = SummaryWriter(log_dir=run_dir)
     trainer = Trainer(
         ns_basis=ns_basis,
         constraint_basis=constraint_basis,
@@ -498,10 +507,16 @@ def learn_constraints(
         "state_dim": P,
         "action_dim": Q,
     }
+    model = LearnedConstraints(ns, cm, batched, config, info.eq10, info.ns_cost, features)
     if writer is not None:
-        _log_info(writer, info)
-        writer.close()
-    return LearnedConstraints(ns, cm, batched, config, info.eq10, info.ns_cost, features)
+        from .monitor import log_training
+
+        try:
+            log_training(writer, info, model, X, U)
+        finally:
+            writer.close()
+        model.run_dir = run_dir
+    return model
 
 
 def _check_groups(groups: Any, N: int) -> Tensor | None:
@@ -519,13 +534,3 @@ def _check_groups(groups: Any, N: int) -> Tensor | None:
     if torch.unique(g).numel() < 2:
         raise ValueError("groups must hold at least two distinct labels (one is held out)")
     return g.long()
-
-
-def _log_info(writer, info: TrainInfo) -> None:
-    for tag, hist in info.log:
-        for i, v in enumerate(hist):
-            writer.add_scalar(tag, float(v.mean()), i)
-    for s in range(info.eq10.shape[1]):
-        v = info.eq10[:, s]
-        if bool(torch.isfinite(v).all()):
-            writer.add_scalar("rank/eq10", float(v.mean()), s)

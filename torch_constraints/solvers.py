@@ -321,7 +321,13 @@ def lbfgs(
         history.append(hist)
     cost = torch.tensor(costs, dtype=W0.dtype, device=W0.device)
     conv = torch.isfinite(cost)
-    return out, SolveInfo(cost, torch.tensor(iters), conv, [cost])
+    # cost after each round (padded with the last one), like LM's per-iteration history
+    T = max((len(h) for h in history), default=1)
+    hist = [
+        torch.tensor([h[min(i, len(h) - 1)] for h in history], dtype=W0.dtype, device=W0.device)
+        for i in range(T)
+    ]
+    return out, SolveInfo(cost, torch.tensor(iters), conv, hist or [cost])
 
 
 def solve(problem: BasisLeastSquares, W0: Tensor, solver: str = "lm", **kw) -> tuple[Tensor, SolveInfo]:

@@ -32,7 +32,9 @@ class TrainInfo:
     """What training did. ``eq10 (B, S_max + 1)``: eq. (10) on the training data after
     ``0..S_max`` rows (normalised units; ``nan`` past the last row tried); ``ns_cost (B,)`` the
     final eq. (6); ``ns_basis`` / ``constraint_basis`` the sizes used; ``row_kind (B, S_max)``
-    ``0`` constant, ``1`` state-dependent; ``log`` a list of ``(tag, step, values)``."""
+    ``0`` constant, ``1`` state-dependent; ``log`` a list of ``(tag, history)`` with ``history``
+    ``(iterations + 1, B, restarts)`` costs of one solve (recorded when the trainer has a
+    ``writer``); ``choice (B,)`` the row model (``0`` constant, ``1`` mixed, ``2`` RBF)."""
 
     eq10: Tensor
     ns_cost: Tensor
@@ -40,6 +42,7 @@ class TrainInfo:
     constraint_basis: int
     row_kind: Tensor
     log: list = field(default_factory=list)
+    choice: Tensor | None = None
 
 
 def _val_orders(N: int, seed: int, groups: Tensor | None) -> Tensor:
@@ -221,6 +224,8 @@ class Trainer:
         self.groups = groups
         self.progress = progress
         self.writer = writer
+        self._trace: list | None = None  # (tag, history) of row solves, while logging
+        self._label, self._grow_kind = "rows", ""
 
     # ------------------------------------------------------------------ step 1
     def _ns_starts(self, beta: Tensor, Un: Tensor, w: Tensor, R: int) -> tuple[Tensor, Tensor]:
@@ -381,6 +386,9 @@ class Trainer:
         res = RowResidual(rep(prev), rep(Uns), rep(Uts), rep(Phi), self.objective)
         prob = BasisLeastSquares(rep(beta), res, W0.shape[-1], rep(weight), ridge)
         W, info = solve(prob, W0, self.solver, max_iter=self.max_iter)
+        if self._trace is not None:
+            kind = "constant" if beta.shape[-1] == 1 else "rbf"
+            self._trace.append((f"{self._label}/{kind}", torch.stack(info.history).view(-1, B, C)))
         cost = torch.nan_to_num(info.cost.view(B, C), nan=math.inf)
         if prev.shape[-2]:
             # A fit whose angles fall into the span of the earlier rows makes the new row
@@ -453,10 +461,12 @@ class Trainer:
             from tqdm.auto import tqdm
 
             steps = tqdm(steps, desc=f"rank ({kind} rows)", leave=False)
+        self._grow_kind = kind
         rbf_rows = []  # "mixed": the state-dependent fit of every row, kept only as the last
-        for _ in steps:
+        for s in steps:
             if not (full or bool(growing.any())):
                 break
+            self._label = f"rows/{kind}/row{s}"
             W_s = self._fit_row(
                 beta_c, Uns, Uts, prev, Phi, R, "constant" if kind == "mixed" else kind, weight
             )
@@ -525,6 +535,7 @@ class Trainer:
                 idx = (rank == s + 1).nonzero().squeeze(1)
                 if idx.numel() == 0 or prevs[s].shape[-2] == R - 1:
                     continue
+                self._label = f"rows/{self._grow_kind}/row{s}/refine_eq10"
                 sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
                 W0 = weights[s][idx]
                 M = W0.shape[1]
@@ -608,7 +619,7 @@ class Trainer:
             basis, W, ns_cost, info, _ = self._step1(X, Un, M_ns)
             ns_model = NullSpaceComponent(basis, W, scale)
             Uns = basis(X) @ W
-            log.append(("step1/eq6", [h.view(B, -1)[:, 0] for h in info.history]))
+            log.append(("step1/eq6", torch.stack(info.history).view(-1, B, 1)))
         else:
             M_ns, ns_model, Uns = 0, None, U_ns / scale[:, None, None]
             ns_cost = NullSpaceResidual(Un)(Uns, slice(None)).square().sum((-1, -2))
@@ -632,7 +643,14 @@ class Trainer:
             choice = self._choose_rows(beta_c, Uns, Uts, Phi, R, S_max)
         else:
             choice = torch.full((B,), kinds.index(self.row_model), device=U.device)
-        seqs = {k: self._grow(beta_c, Uns, Uts, Phi, R, S_max, kinds[k]) for k in choice.unique().tolist()}
+        self._trace = [] if self.writer is not None else None
+        try:
+            seqs = {
+                k: self._grow(beta_c, Uns, Uts, Phi, R, S_max, kinds[k]) for k in choice.unique().tolist()
+            }
+            log.extend(self._trace or [])
+        finally:
+            self._trace = None
         seq = _merge(seqs, choice)
         weights, active = seq["weights"], seq["active"]
         eq10 = torch.full((B, S_max + 1), math.nan, dtype=U.dtype, device=U.device)
@@ -644,5 +662,5 @@ class Trainer:
         pos = torch.arange(n_keep, device=U.device)[None]
         rbf_row = (choice[:, None] == 2) | ((choice[:, None] == 1) & (pos == rank - 1))
         row_kind = (rbf_row & active[:, :n_keep]).long()
-        info = TrainInfo(eq10, ns_cost, M_ns, M_c, row_kind[:, :n_keep], log)
+        info = TrainInfo(eq10, ns_cost, M_ns, M_c, row_kind[:, :n_keep], log, choice)
         return ns_model, cmodel, Uns * scale[:, None, None], info

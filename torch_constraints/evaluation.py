@@ -1,0 +1,93 @@
+"""Evaluation of a learnt model against ground truth (§III-E, eq. 14–16), optionally logged to
+the model's tensorboard run."""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import torch
+
+from .api import LearnedConstraints, _as_tensor
+from .metrics import nnce, npoe, nppe
+
+__all__ = ["evaluate"]
+
+
+@torch.no_grad()
+def evaluate(
+    model: LearnedConstraints,
+    X: Any,
+    U: Any,
+    *,
+    N: Any = None,
+    pi: Any = None,
+    u_ns: Any = None,
+    u_ts: Any = None,
+    log_dir: str | os.PathLike | bool | None = None,
+    step: int = 0,
+) -> dict[str, torch.Tensor]:
+    """Rank and the error measures that the given ground truth allows.
+
+    ``NPPE`` (eq. 14) needs the true projection ``N (.., N, Q, Q)`` and policy ``pi``;
+    ``NPOE`` (eq. 15) the true ``u_ns`` (``u_ts`` defaults to ``U - u_ns``); ``NNCE`` (eq. 16)
+    the true ``u_ns`` and a model with a step-1 estimate. Shapes follow the model (batched or
+    not); values are tensors (per problem when batched).
+
+    ``log_dir``: a folder, or ``True`` for the run the model was trained in (``model.run_dir``):
+    the values are written there as ``eval/<name>`` scalars at ``step``.
+    """
+    if not isinstance(model, LearnedConstraints):
+        raise TypeError(f"model must be a LearnedConstraints, got {type(model).__name__}")
+    dt, dev = model.dtype, model.device
+    Xt = model._X(X)  # checked, batched
+    want = Xt.shape[:2]
+    out: dict[str, torch.Tensor] = {"rank": model.ranks if model.batched else model.ranks[0]}
+
+    def arr(name, v, tail):
+        if v is None:
+            return None
+        t = _as_tensor(name, v, dt, dev)
+        t = t if model.batched else t[None]
+        if t.shape[:2] != want or t.shape[2:] != tail:
+            shape = tuple(want if model.batched else want[1:]) + tail
+            raise ValueError(
+                f"{name} must have shape {shape}, got {tuple(t.shape[0 if model.batched else 1 :])}"
+            )
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError(f"{name} contains NaN or Inf")
+        return t
+
+    Q = model.config["action_dim"]
+    Ut = arr("U", U, (Q,))
+    Nt, pit = arr("N", N, (Q, Q)), arr("pi", pi, (Q,))
+    unst, utst = arr("u_ns", u_ns, (Q,)), arr("u_ts", u_ts, (Q,))
+    if (Nt is None) != (pit is None):
+        raise ValueError("NPPE needs both N and pi")
+    sq = (lambda t: t) if model.batched else (lambda t: t[0])
+    N_learnt = model._cm.projection(Xt)
+    if Nt is not None:
+        out["NPPE"] = sq(nppe(Nt, N_learnt, pit, Ut))
+    if unst is not None:
+        out["NPOE"] = sq(npoe(N_learnt, unst, Ut - unst if utst is None else utst, Ut))
+        if model._ns is not None:
+            out["NNCE"] = sq(nnce(unst, model._ns(Xt), Ut))
+    if log_dir:
+        target = model.run_dir if log_dir is True else os.fspath(log_dir)
+        if target is None:
+            raise ValueError("log_dir=True needs a model trained with log_dir=")
+        from torch.utils.tensorboard import SummaryWriter
+
+        with SummaryWriter(log_dir=target) as w:
+            for k, v in out.items():
+                w.add_scalar(f"eval/{k}", float(v.double().mean()), step)
+            P = Xt.shape[-1]
+            if P == 2 and Q == 2 and (unst is not None or Nt is not None):
+                from .monitor import field_figure
+
+                m0 = model if not model.batched else model[0]
+                fig = field_figure(
+                    m0, Xt[0], Ut[0], None if unst is None else unst[0], None if Nt is None else Nt[0]
+                )
+                w.add_figure("figures/field_vs_truth", fig, step)
+    return out

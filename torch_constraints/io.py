@@ -1,0 +1,162 @@
+"""Reading recordings: ``.npz`` (arrays ``X``, ``U``, optional ground truth) or ``.csv``
+(columns ``x0 … x{P-1}``, ``u0 … u{Q-1}``, optional ``group``).
+
+Every problem with a file raises ``ValueError`` with a one-line reason naming the file, the
+array or column and, for non-finite values, the first offending rows.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Recording", "read_recording", "write_csv", "TRUTH_KEYS"]
+
+#: Optional ground-truth arrays of an ``.npz`` recording and their shapes.
+TRUTH_KEYS = {"N": "(N, Q, Q)", "pi": "(N, Q)", "u_ns": "(N, Q)", "u_ts": "(N, Q)"}
+
+
+@dataclass
+class Recording:
+    """States ``X (N, P)`` and actions ``U (N, Q)`` (float64), optional ``groups (N,)`` (e.g.
+    the trajectory of each sample) and ``truth``: any of ``N``, ``pi``, ``u_ns``, ``u_ts``."""
+
+    X: np.ndarray
+    U: np.ndarray
+    groups: np.ndarray | None = None
+    truth: dict = field(default_factory=dict)
+
+
+def _fail(path: Path, msg: str):
+    raise ValueError(f"{path}: {msg}")
+
+
+def _bad_rows(path: Path, name: str, A: np.ndarray) -> None:
+    bad = ~np.isfinite(A.reshape(A.shape[0], -1)).all(1) if A.ndim > 1 else ~np.isfinite(A)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        more = f" (+{len(rows) - 5} more)" if len(rows) > 5 else ""
+        _fail(path, f"{name} has NaN/Inf in {len(rows)} row(s): {rows[:5].tolist()}{more}")
+
+
+def _numeric(path: Path, name: str, A) -> np.ndarray:
+    A = np.asarray(A)
+    if A.dtype == object or not (np.issubdtype(A.dtype, np.number) or A.dtype == bool):
+        _fail(path, f"{name} must be numeric, got dtype {A.dtype}")
+    if np.iscomplexobj(A):
+        _fail(path, f"{name} must be real, got dtype {A.dtype}")
+    return A.astype(np.float64)
+
+
+def _read_npz(path: Path) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return {k: f[k] for k in f.files}
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
+        _fail(path, f"not a readable .npz file ({type(e).__name__}: {e})")
+
+
+def _column_block(path: Path, header: list[str], prefix: str) -> list[int]:
+    pat = re.compile(rf"{prefix}(\d+)$")
+    found = {int(m.group(1)): i for i, h in enumerate(header) if (m := pat.match(h.strip()))}
+    if not found:
+        _fail(path, f"no {prefix}0, {prefix}1, … columns (header: {', '.join(header)})")
+    n = max(found) + 1
+    missing = [f"{prefix}{k}" for k in range(n) if k not in found]
+    if missing:
+        _fail(path, f"missing column(s) {', '.join(missing)}")
+    return [found[k] for k in range(n)]
+
+
+def _read_csv(path: Path) -> dict:
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        _fail(path, f"not a readable CSV file ({type(e).__name__}: {e})")
+    rows = [r for r in rows if r and any(c.strip() for c in r)]
+    if not rows:
+        _fail(path, "empty file (expected a header x0,…,u0,…)")
+    header, body = [h.strip() for h in rows[0]], rows[1:]
+    xi, ui = _column_block(path, header, "x"), _column_block(path, header, "u")
+    gi = header.index("group") if "group" in header else None
+    if not body:
+        _fail(path, "no data rows after the header")
+    data = np.empty((len(body), len(header)))
+    for r, row in enumerate(body):
+        if len(row) != len(header):
+            _fail(path, f"row {r + 1} has {len(row)} fields, the header has {len(header)}")
+        for c, v in enumerate(row):
+            try:
+                data[r, c] = float(v)
+            except ValueError:
+                _fail(path, f"row {r + 1}, column {header[c]}: not a number: {v!r}")
+    out = {"X": data[:, xi], "U": data[:, ui]}
+    if gi is not None:
+        out["groups"] = data[:, gi]
+    return out
+
+
+def read_recording(path: str | os.PathLike) -> Recording:
+    """Read and check a recording (see the module docstring for the formats)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no data file at {path}")
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        raw = _read_npz(path)
+    elif suffix == ".csv":
+        raw = _read_csv(path)
+    else:
+        _fail(path, f"unknown data format {suffix!r} (expected .npz or .csv)")
+    for k in ("X", "U"):
+        if k not in raw:
+            _fail(path, f"missing array {k!r} (found: {', '.join(sorted(raw)) or 'none'})")
+    X, U = _numeric(path, "X", raw["X"]), _numeric(path, "U", raw["U"])
+    for k, A in (("X", X), ("U", U)):
+        if A.ndim != 2 or A.shape[0] == 0 or A.shape[1] == 0:
+            _fail(path, f"{k} must be a non-empty 2-D array (N, ·), got shape {A.shape}")
+    if X.shape[0] != U.shape[0]:
+        _fail(path, f"X has {X.shape[0]} rows but U has {U.shape[0]}")
+    _bad_rows(path, "X", X)
+    _bad_rows(path, "U", U)
+    N, Q = U.shape
+    groups = None
+    if "groups" in raw:
+        g = np.asarray(raw["groups"])
+        if g.shape != (N,):
+            _fail(path, f"groups must have shape ({N},), got {g.shape}")
+        gf = _numeric(path, "groups", g)
+        if not np.isfinite(gf).all() or (gf != np.round(gf)).any():
+            _fail(path, "groups must hold integer labels")
+        groups = gf.astype(np.int64)
+    truth = {}
+    for k, shape in TRUTH_KEYS.items():
+        if k not in raw:
+            continue
+        A = _numeric(path, k, raw[k])
+        want = (N, Q, Q) if k == "N" else (N, Q)
+        if A.shape != want:
+            _fail(path, f"{k} must have shape {shape} = {want}, got {A.shape}")
+        _bad_rows(path, k, A)
+        truth[k] = A
+    return Recording(X, U, groups, truth)
+
+
+def write_csv(path: str | os.PathLike, X, U, groups=None) -> None:
+    """Write ``X``, ``U`` (and ``groups``) in the CSV layout :func:`read_recording` reads."""
+    X, U = np.asarray(X, dtype=np.float64), np.asarray(U, dtype=np.float64)
+    header = [f"x{i}" for i in range(X.shape[1])] + [f"u{i}" for i in range(U.shape[1])]
+    cols = [X, U]
+    if groups is not None:
+        header.append("group")
+        cols.append(np.asarray(groups, dtype=np.float64)[:, None])
+    data = np.concatenate(cols, 1)
+    fmt = ["%.17g"] * (X.shape[1] + U.shape[1]) + (["%d"] if groups is not None else [])
+    np.savetxt(path, data, delimiter=",", header=",".join(header), comments="", fmt=fmt)
