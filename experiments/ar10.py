@@ -47,9 +47,12 @@ from torch_constraints.systems.ar10 import (  # noqa: E402
 
 N_TRAJ, N_STEPS = 100, 50
 M_NS, M_ROWS = 50, 50  # the paper's RBF counts for step 1 and for the rows (§IV-C)
-DEFAULT = dict(ns_basis=M_NS, constraint_basis=M_ROWS, centres="kmeans")  # the library as is
-STEP1 = dict(ns_basis=M_NS, centres="kmeans", ns_width=2.8, select_iter=100)
-ROWS = dict(constraint_basis=M_ROWS, centres="kmeans")
+# select_points=None: model selection on all 5 000 points, as when these results were made
+# (the library's default now subsamples above 2 500 points).
+ALL = dict(select_points=None)
+DEFAULT = dict(ns_basis=M_NS, constraint_basis=M_ROWS, centres="kmeans", **ALL)  # the library as is
+STEP1 = dict(ns_basis=M_NS, centres="kmeans", ns_width=2.8, select_iter=100, **ALL)
+ROWS = dict(constraint_basis=M_ROWS, centres="kmeans", **ALL)
 #: Generalisation rollouts: gain (the middle of the training range), steps (2x the training
 #: length, so that the middle finger, at 5 % per step, settles too), the 2 mm criterion.
 GAIN_NEW, ROLL_STEPS, CRIT = 2.0, 100, 2e-3

@@ -26,22 +26,75 @@ ROW_MODELS = ("auto", "constant", "mixed", "rbf")
 
 
 # ---------------------------------------------------------------------------- input checks
+# Tensor dtypes accepted besides floating point ones (converted to the computation dtype).
+_INT_DTYPES = (
+    torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64,
+    torch.uint16, torch.uint32, torch.uint64,
+)  # fmt: skip
+
+
 def _as_tensor(name: str, value: Any, dtype: torch.dtype, device) -> Tensor:
+    """``value`` (a tensor or numpy array of real numbers, any layout or strides) as a dense,
+    contiguous ``dtype`` tensor on ``device``. Anything else raises ``TypeError`` (or
+    ``ValueError`` for values that ``dtype`` cannot hold), the message naming ``name``."""
     if isinstance(value, np.ndarray):
+        if isinstance(value, np.ma.MaskedArray):
+            if np.ma.getmaskarray(value).any():
+                raise ValueError(f"{name} is a masked array with masked entries: fill or drop them first")
+            value = np.ma.getdata(value)
         if value.dtype.kind not in "biuf":
             raise TypeError(f"{name} must hold real numbers, got a numpy array of dtype {value.dtype}")
-        value = torch.from_numpy(np.ascontiguousarray(value))
+        if value.dtype.kind == "f" and value.dtype.itemsize > 8:  # long double: torch has none
+            with np.errstate(over="ignore"):
+                value = value.astype(np.float64)
+        if not value.dtype.isnative:  # big-endian data: torch reads native byte order only
+            value = value.astype(value.dtype.newbyteorder("="))
+        if not (value.flags.c_contiguous and value.flags.writeable):  # torch wants both
+            value = value.copy(order="C")
+        value = torch.from_numpy(np.asarray(value))
     elif not isinstance(value, Tensor):
         raise TypeError(f"{name} must be a torch.Tensor or numpy.ndarray, got {type(value).__name__}")
+    if value.is_nested or value.layout != torch.strided:
+        kind = "a nested" if value.is_nested else f"a {value.layout}"
+        raise TypeError(f"{name} must be a dense tensor, got {kind} tensor")
+    if value.is_quantized:
+        raise TypeError(f"{name} must not be quantized, got dtype {value.dtype}")
     if value.is_complex():
         raise TypeError(f"{name} must be real, got dtype {value.dtype}")
-    return value.detach().to(device=device, dtype=dtype).contiguous()
+    if not (value.dtype.is_floating_point or value.dtype in _INT_DTYPES):
+        raise TypeError(f"{name} must hold real numbers, got dtype {value.dtype}")
+    if value.device.type == "meta":
+        raise ValueError(f"{name} is a meta tensor: it has no values")
+    out = value.detach().to(device=device, dtype=dtype).contiguous()
+    if value.dtype.is_floating_point and out.numel() and not bool(torch.isfinite(out).all()):
+        if bool(torch.isfinite(value).all()):
+            raise ValueError(
+                f"{name} has values beyond the range of {dtype} "
+                f"(largest |{name}| = {float(value.abs().max()):.3g})"
+            )
+    return out
+
+
+def _max_abs(dtype: torch.dtype) -> float:
+    """The largest ``|value|`` accepted in ``dtype``: squared distances and squared norms of up
+    to ~1e8 such terms stay finite (``sqrt(max) / 1e4``: 1.3e150 in float64, 1.8e15 in
+    float32)."""
+    return float(torch.finfo(dtype).max) ** 0.5 / 1e4
 
 
 def _check_finite(name: str, T: Tensor) -> None:
+    """Every value of ``T`` finite, and none so large that its square overflows (``ValueError``
+    naming ``name``)."""
     bad = ~torch.isfinite(T).all(-1)
     if bool(bad.any()):
         raise ValueError(f"{name} has {int(bad.sum())} row(s) with NaN or Inf values")
+    if T.numel() and T.dtype.is_floating_point:
+        big, lim = float(T.abs().max()), _max_abs(T.dtype)
+        if big > lim:
+            raise ValueError(
+                f"{name} has values up to {big:.3g} in magnitude; {str(T.dtype).replace('torch.', '')} "
+                f"computations support at most {lim:.3g} (squares must not overflow): rescale {name}"
+            )
 
 
 def _check_choice(name: str, value: Any, choices: tuple) -> None:

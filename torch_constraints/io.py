@@ -1,8 +1,11 @@
-"""Reading recordings: ``.npz`` (arrays ``X``, ``U``, optional ground truth) or ``.csv``
-(columns ``x0 … x{P-1}``, ``u0 … u{Q-1}``, optional ``group``).
+"""Reading recordings: ``.npz`` (arrays ``X``, ``U``, optional ``groups`` and ground truth
+``N``, ``pi``, ``u_ns``, ``u_ts``; other arrays are ignored) or ``.csv`` (a header row, then
+exactly the columns ``x0 … x{P-1}``, ``u0 … u{Q-1}`` and optionally ``group``, in any order).
 
-Every problem with a file raises ``ValueError`` with a one-line reason naming the file, the
-array or column and, for non-finite values, the first offending rows.
+A missing file raises ``FileNotFoundError``; every problem with a file's contents raises
+``ValueError`` with a one-line reason naming the file, the array or column and, for
+non-finite values, the first offending rows (CSV: line numbers of the file; npz: 0-based
+row indices).
 """
 
 from __future__ import annotations
@@ -40,9 +43,8 @@ def _fail(path: Path, msg: str):
 def _bad_rows(path: Path, name: str, A: np.ndarray) -> None:
     bad = ~np.isfinite(A.reshape(A.shape[0], -1)).all(1) if A.ndim > 1 else ~np.isfinite(A)
     if bad.any():
-        rows = np.flatnonzero(bad)
-        more = f" (+{len(rows) - 5} more)" if len(rows) > 5 else ""
-        _fail(path, f"{name} has NaN/Inf in {len(rows)} row(s): {rows[:5].tolist()}{more}")
+        rows = np.flatnonzero(bad).tolist()
+        _fail(path, f"{name} has NaN/Inf in {len(rows)} row(s), at index(es) {_lines(rows)} (0-based)")
 
 
 def _numeric(path: Path, name: str, A) -> np.ndarray:
@@ -64,7 +66,7 @@ def _read_npz(path: Path) -> dict:
 
 def _column_block(path: Path, header: list[str], prefix: str) -> list[int]:
     pat = re.compile(rf"{prefix}(\d+)$")
-    found = {int(m.group(1)): i for i, h in enumerate(header) if (m := pat.match(h.strip()))}
+    found = {int(m.group(1)): i for i, h in enumerate(header) if (m := pat.match(h))}
     if not found:
         _fail(path, f"no {prefix}0, {prefix}1, … columns (header: {', '.join(header)})")
     n = max(found) + 1
@@ -74,32 +76,62 @@ def _column_block(path: Path, header: list[str], prefix: str) -> list[int]:
     return [found[k] for k in range(n)]
 
 
+def _lines(lines: list[int]) -> str:
+    more = f" (+{len(lines) - 5} more)" if len(lines) > 5 else ""
+    return ", ".join(map(str, lines[:5])) + more
+
+
 def _read_csv(path: Path) -> dict:
+    """Columns ``x*``, ``u*`` and ``group`` of a CSV file; errors name the file's line numbers."""
+    rows, lines = [], []
     try:
         with open(path, newline="") as f:
-            rows = list(csv.reader(f))
+            reader = csv.reader(f)
+            for row in reader:
+                if row and any(c.strip() for c in row):
+                    rows.append(row)
+                    lines.append(reader.line_num)
     except (OSError, UnicodeDecodeError, csv.Error) as e:
         _fail(path, f"not a readable CSV file ({type(e).__name__}: {e})")
-    rows = [r for r in rows if r and any(c.strip() for c in r)]
     if not rows:
         _fail(path, "empty file (expected a header x0,…,u0,…)")
-    header, body = [h.strip() for h in rows[0]], rows[1:]
+    header, body, body_lines = [h.strip() for h in rows[0]], rows[1:], lines[1:]
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        _fail(path, f"duplicate column(s) {', '.join(dup)}")
     xi, ui = _column_block(path, header, "x"), _column_block(path, header, "u")
-    gi = header.index("group") if "group" in header else None
+    gi = [header.index("group")] if "group" in header else []
+    used = xi + ui + gi
+    unknown = [h for i, h in enumerate(header) if i not in used]
+    if unknown:
+        _fail(
+            path,
+            f"unknown column(s) {', '.join(map(repr, unknown))} (expected x0…, u0…, optional group)",
+        )
     if not body:
         _fail(path, "no data rows after the header")
-    data = np.empty((len(body), len(header)))
-    for r, row in enumerate(body):
+    data = np.empty((len(body), len(used)))
+    for r, (row, ln) in enumerate(zip(body, body_lines, strict=True)):
         if len(row) != len(header):
-            _fail(path, f"row {r + 1} has {len(row)} fields, the header has {len(header)}")
-        for c, v in enumerate(row):
+            _fail(path, f"line {ln} has {len(row)} fields, the header has {len(header)}")
+        for j, c in enumerate(used):
             try:
-                data[r, c] = float(v)
+                data[r, j] = float(row[c])
             except ValueError:
-                _fail(path, f"row {r + 1}, column {header[c]}: not a number: {v!r}")
-    out = {"X": data[:, xi], "U": data[:, ui]}
-    if gi is not None:
-        out["groups"] = data[:, gi]
+                _fail(path, f"line {ln}, column {header[c]}: not a number: {row[c]!r}")
+    bad = ~np.isfinite(data)
+    if bad.any():
+        rr = np.flatnonzero(bad.any(1))
+        r0, c0 = rr[0], used[np.flatnonzero(bad[rr[0]])[0]]
+        _fail(
+            path,
+            f"NaN/Inf in {len(rr)} row(s), at line(s) {_lines([body_lines[i] for i in rr])} "
+            f"(first: line {body_lines[r0]}, column {header[c0]} = {body[r0][c0].strip()!r})",
+        )
+    nx, nu = len(xi), len(ui)
+    out = {"X": data[:, :nx], "U": data[:, nx : nx + nu]}
+    if gi:
+        out["groups"] = data[:, -1]
     return out
 
 

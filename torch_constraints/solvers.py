@@ -187,6 +187,7 @@ def levenberg_marquardt(
     ftol: float = 1e-10,
     xtol: float = 1e-10,
     gtol: float = 1e-14,
+    progress: str | None = None,
 ) -> tuple[Tensor, SolveInfo]:
     """Batched Levenberg–Marquardt on ``problem`` from ``W0 (B, M, K)``.
 
@@ -195,7 +196,8 @@ def levenberg_marquardt(
     Marquardt scaling ``D = max_k diag(J^T J)_k`` over the iterations, and stops on its own when
     the actual and predicted relative reductions fall below ``ftol``, the step below ``xtol``,
     or the gradient below ``gtol``. Failed Cholesky factorisations raise the damping instead of
-    raising an error. The loop is bounded by ``max_iter``.
+    raising an error. The loop is bounded by ``max_iter``. ``progress``: the description of a
+    tqdm bar over the iterations (``None``: no bar).
     """
     B, M, K = W0.shape
     D = M * K
@@ -216,10 +218,12 @@ def levenberg_marquardt(
     history = [cost.clone()]
     floor = cost.clamp_min(0) * 1e-30
     sub, sub_idx = problem, None
+    bar = _Bar(progress, max_iter)
     for _ in range(max_iter):
         idx = active.nonzero().squeeze(1)
         if idx.numel() == 0:
             break
+        bar.update(idx.numel())
         # Work on the unconverged problems only (they are independent).
         if idx.numel() == B:
             sub, sub_idx = problem, None
@@ -257,7 +261,32 @@ def levenberg_marquardt(
         converged[idx] = done & ~stuck
         active[idx] = ~done
         history.append(cost.clone())
+    bar.close()
     return w.view(B, M, K), SolveInfo(cost, iters, converged, history)
+
+
+class _Bar:
+    """A tqdm bar over solver iterations, or nothing when ``desc`` is ``None``; it closes itself
+    when garbage-collected too (an exception inside the loop leaves no dangling bar)."""
+
+    def __init__(self, desc: str | None, total: int):
+        self.bar = None
+        if desc:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, leave=False)
+
+    def update(self, n_active: int) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(active=n_active, refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    __del__ = close
 
 
 def lbfgs(

@@ -163,6 +163,12 @@ class Trainer:
             ``rank_rel_tol`` of its current value *and* ``rank_abs_tol`` of ``sum ||u||^2``.
         max_iter: iteration bound of every solve.
         select_iter: iteration bound of the step-1 fits that only rank candidates.
+        select_points: model selection (step-1 width and start, row model) uses a seeded
+            subsample of this many points (whole groups) when ``N`` is larger; final fits use
+            all points (see :meth:`_selection_points`). ``None``: always all points. Keep it
+            large against the basis (state-dependent toy, 36 RBFs: 300 points are as good as
+            1 200; 150 are not).
+        polish_iter: iteration bound of those final fits of the rows on all points.
         ns_folds: ``1`` (one split with ``val_frac`` held out) or the number of folds of the
             cross-validation that ranks step-1 candidates.
         groups: optional ``(N,)`` integer labels (e.g. the trajectory of each point): the
@@ -170,7 +176,7 @@ class Trainer:
             trajectory data: neighbours in time look alike, so a random split rewards fits of
             ``u`` itself as ``u_ns`` (planar arm, (z, psi): test NNCE 5.2e-2 random, see README).
         seed: seeds k-means, restarts and the validation split.
-        progress: show a tqdm bar over the rank steps.
+        progress: show tqdm bars: rank steps and the iterations of every LM solve.
     """
 
     def __init__(
@@ -194,6 +200,8 @@ class Trainer:
         val_frac: float = 0.2,
         max_iter: int = 100,
         select_iter: int = 30,
+        select_points: int | None = 2500,
+        polish_iter: int = 20,
         ns_folds: int = 1,
         seed: int = 0,
         groups: Tensor | None = None,
@@ -219,6 +227,8 @@ class Trainer:
         self.val_frac = val_frac
         self.max_iter = max_iter
         self.select_iter = select_iter
+        self.select_points = select_points
+        self.polish_iter = polish_iter
         self.ns_folds = ns_folds
         self.seed = seed
         self.groups = groups
@@ -226,6 +236,29 @@ class Trainer:
         self.writer = writer
         self._trace: list | None = None  # (tag, history) of row solves, while logging
         self._label, self._grow_kind = "rows", ""
+
+    def _selection_points(self, N: int, device) -> Tensor | None:
+        """Indices of the points that model selection uses (``None``: all of them).
+
+        Above ``select_points`` points, the choices of step 1 (RBF width and start) and of the
+        row model are made on a seeded subsample — whole ``groups`` when given, so that
+        validation still holds out whole trajectories — and only the final fits use every
+        point: selection then costs the same at any ``N`` and training stays linear in ``N``.
+        """
+        if self.select_points is None or N <= self.select_points:
+            return None
+        g = torch.Generator().manual_seed(self.seed + 104729)
+        if self.groups is None:
+            idx = torch.randperm(N, generator=g)[: self.select_points]
+        else:
+            ids, inv, counts = torch.unique(self.groups, return_inverse=True, return_counts=True)
+            order = torch.randperm(len(ids), generator=g)
+            n_groups = int((counts[order].cumsum(0) < self.select_points).sum()) + 1
+            n_groups = max(2, min(n_groups, len(ids)))
+            chosen = torch.zeros(len(ids), dtype=torch.bool)
+            chosen[order[:n_groups]] = True
+            idx = chosen[inv].nonzero().squeeze(1)
+        return idx.sort().values.to(device)
 
     # ------------------------------------------------------------------ step 1
     def _ns_starts(self, beta: Tensor, Un: Tensor, w: Tensor, R: int) -> tuple[Tensor, Tensor]:
@@ -274,10 +307,16 @@ class Trainer:
         """
         T, Tinv = _whitening(beta, weight)
         prob = BasisLeastSquares(beta @ T, NullSpaceResidual(Un), Un.shape[-1], weight)
-        W, info = solve(prob, Tinv @ W0, self.solver, max_iter=max_iter or self.max_iter)
+        W, info = solve(prob, Tinv @ W0, self.solver, **self._solve_kw(max_iter, "step 1 (eq. 6)"))
         return T @ W, info
 
-    def _step1(self, X: Tensor, Un: Tensor, M: int):
+    def _solve_kw(self, max_iter, desc: str) -> dict:
+        kw = {"max_iter": max_iter or self.max_iter}
+        if self.progress and self.solver == "lm":
+            kw["progress"] = desc
+        return kw
+
+    def _step1(self, X: Tensor, Un: Tensor, M: int, sub: Tensor | None = None, polish: bool = True):
         """Step 1, eq. (6), with model selection on held-out points.
 
         Every start (the least-squares regression of ``U`` on ``beta`` and perturbations of it)
@@ -290,11 +329,21 @@ class Trainer:
         the trivial minimiser ``u_ns -> 0`` (under a quarter of the energy of the problem's most
         energetic candidate) lose to any that do not.
 
+        With ``sub`` (point indices, see :meth:`_selection_points`) the candidates are fitted
+        and ranked on those points only; the polish always uses all points. ``polish=False``
+        returns after ranking (weights and costs of the subsample fit, info ``None``).
+
         Returns the basis (widths chosen per problem), weights ``(B, M, Q)``, the final
         eq. (6) cost ``(B,)``, the solver info of the polish and the held-out score ``(B,)``.
         """
+        # with a subsample, k-means runs on it too (the centres of a 1e5-point arm set: 5 s)
+        base = RBFBasis.fit(X if sub is None else X[:, sub], M, self.centres, seed=self.seed)
+        Xa, Ua = X, Un
+        groups = self.groups
+        if sub is not None:
+            X, Un = X[:, sub], Un[:, sub]
+            groups = None if groups is None else groups[sub.cpu()]
         B, N, Q = Un.shape
-        base = RBFBasis.fit(X, M, self.centres, seed=self.seed)
         factors_list = NS_WIDTHS if self.ns_width == "auto" else (float(self.ns_width),)
         C, R = len(factors_list), max(1, self.ns_restarts)
         factors = torch.tensor(factors_list, dtype=X.dtype, device=X.device)
@@ -303,7 +352,7 @@ class Trainer:
         Xc, Uc = rep(X, C), rep(Un, C)
         beta = cand(Xc)  # (B*C, N, M)
         Ws, scores, energies = [], [], []
-        for tr, va in _folds(B, N, self.ns_folds, self.val_frac, self.seed, Un, self.groups):
+        for tr, va in _folds(B, N, self.ns_folds, self.val_frac, self.seed, Un, groups):
             trc = rep(tr, C)
             _, W0 = self._ns_starts(beta, Uc, trc, R)
             Rs = W0.shape[1]
@@ -331,7 +380,10 @@ class Trainer:
         fold = fold_scores[:, ar, best].argmin(0)
         W_best = torch.stack(Ws)[fold, ar, best]
         basis = RBFBasis(base.centres, base.width * factors[best // R])
-        W_fin, info = self._ns_solve(basis(X), Un, W_best, None)
+        if not polish:
+            return basis, W_best, score[ar, best], None, score[ar, best]
+        # from a subsample fit, the polish starts close: polish_iter bounds it
+        W_fin, info = self._ns_solve(basis(Xa), Ua, W_best, None, None if sub is None else self.polish_iter)
         return basis, W_fin, info.cost, info, score[ar, best]
 
     def _ns_auto_size(self, X: Tensor, Un: Tensor) -> int:
@@ -340,7 +392,8 @@ class Trainer:
         sizes = AUTO_GRID_SIZES if P <= 2 else AUTO_KMEANS_SIZES
         N = X.shape[1]
         sizes = [m for m in sizes if m <= max(1, N // 4)] or [min(sizes[0], N)]
-        scores = torch.stack([self._step1(X, Un, m)[-1].mean() for m in sizes])
+        sub = self._selection_points(N, X.device)
+        scores = torch.stack([self._step1(X, Un, m, sub, polish=False)[-1].mean() for m in sizes])
         ok = scores <= scores.min() * 1.05
         return sizes[int(ok.nonzero()[0])]
 
@@ -378,14 +431,14 @@ class Trainer:
             dirs = torch.where(n > 1e-3, proj / n.clamp_min(1e-300), dirs)
         return dirs
 
-    def _row_solve(self, beta, Uns, Uts, prev, Phi, W0, weight, ridge):
+    def _row_solve(self, beta, Uns, Uts, prev, Phi, W0, weight, ridge, max_iter=None):
         """One batched solve of a row; ``W0 (B*C, M, R-1)`` for ``C`` starts per problem."""
         B = Uns.shape[0]
         C = W0.shape[0] // B
         rep = lambda t: None if t is None else t.repeat_interleave(C, dim=0)  # noqa: E731
         res = RowResidual(rep(prev), rep(Uns), rep(Uts), rep(Phi), self.objective)
         prob = BasisLeastSquares(rep(beta), res, W0.shape[-1], rep(weight), ridge)
-        W, info = solve(prob, W0, self.solver, max_iter=self.max_iter)
+        W, info = solve(prob, W0, self.solver, **self._solve_kw(max_iter, self._label))
         if self._trace is not None:
             kind = "constant" if beta.shape[-1] == 1 else "rbf"
             self._trace.append((f"{self._label}/{kind}", torch.stack(info.history).view(-1, B, C)))
@@ -554,7 +607,7 @@ class Trainer:
         finally:
             self.objective = obj
 
-    def _choose_rows(self, beta_c, Uns, Uts, Phi, R, S_max):
+    def _choose_rows(self, beta_c, Uns, Uts, Phi, R, S_max, groups=None):
         """``row_model="auto"``: per problem, the row model of the whole constraint (rank
         included) by held-out eq. (10): ``0`` constant rows, ``1`` "mixed" (constant rows, the
         last kept one state-dependent), ``2`` state-dependent rows.
@@ -575,7 +628,7 @@ class Trainer:
         """
         B, N, _ = Uns.shape
         ar = torch.arange(B, device=Uns.device)
-        tr, va = _split_masks(B, N, self.val_frac, self.seed + 1, Uns, self.groups)
+        tr, va = _split_masks(B, N, self.val_frac, self.seed + 1, Uns, groups)
         const = self._grow(beta_c, Uns, Uts, Phi, R, S_max, "constant", tr, va, full=True)
         choice = torch.zeros(B, dtype=torch.long, device=Uns.device)
         e_best = const["val"]
@@ -595,6 +648,61 @@ class Trainer:
             e_best = torch.where(better, cand["val"], e_best)
         return choice
 
+    def _polish_rows(self, weights, active, rbf_row, beta_c, Uns, Uts, Phi, R):
+        """Refit the kept rows, in order, on all points from their subsample fits (see
+        :meth:`_selection_points`): each by the objective it was fitted with (the last kept
+        row by eq. 10, as :meth:`_refine_last_rows`), constant rows staying constant;
+        ``polish_iter`` LM iterations bound each refit."""
+        B, N, _ = Uns.shape
+        rank = active.sum(1)
+        prev = Uns.new_zeros(B, N, 0, R)
+        obj = self.objective
+        out = []
+        try:
+            for s, W_s in enumerate(weights):
+                W_new = W_s.clone()
+                if prev.shape[-2] < R - 1:
+                    for last in (False, True):
+                        for rbf in (False, True):
+                            m = (rank > s) & ((rank == s + 1) == last) & (rbf_row[:, s] == rbf)
+                            idx = m.nonzero().squeeze(1)
+                            if idx.numel() == 0:
+                                continue
+                            self.objective = "eq10" if last and obj in ("eq8", "eq12") else obj
+                            self._label = f"rows/polish/row{s}"
+                            sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
+                            beta = beta_c[idx] if rbf else Uns.new_ones(idx.numel(), N, 1)
+                            W0 = W_s[idx] if rbf else W_s[idx, :1]
+                            ridge = self.row_ridge * N if rbf else 0.0
+                            W, _ = self._row_solve(
+                                beta,
+                                sub(Uns),
+                                sub(Uts),
+                                sub(prev),
+                                sub(Phi),
+                                W0.clone(),
+                                None,
+                                ridge,
+                                self.polish_iter,
+                            )
+                            W_new[idx] = W if rbf else W.expand(-1, W_s.shape[1], -1)
+                out.append(W_new)
+                prev = append_row(prev, beta_c @ W_new)
+        finally:
+            self.objective = obj
+        return out
+
+    def _eq10_per_rank(self, weights, beta_c, Uns, Uts, Phi):
+        """Eq. (10) on all points after ``0..S`` rows, ``(B, S + 1)``."""
+        B, N, _ = Uns.shape
+        ones = Uns.new_ones(B, N)
+        E = [Uts.square().sum((-1, -2))]
+        prev = Uns.new_zeros(B, N, 0, weights[0].shape[-1] + 1)
+        for W_s in weights:
+            E.append(self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, ones))
+            prev = append_row(prev, beta_c @ W_s)
+        return torch.stack(E, 1)
+
     # ------------------------------------------------------------------ the pipeline
     def fit(
         self,
@@ -609,6 +717,7 @@ class Trainer:
         ``u_ns`` at the training points ``(B, N, Q)`` and a :class:`TrainInfo`.
         """
         B, N, Q = U.shape
+        sub = self._selection_points(N, U.device)
         scale = U.square().sum(-1).mean(-1).sqrt()  # (B,), > 0 (checked by the API)
         Un = U / scale[:, None, None]
         log: list = []
@@ -616,7 +725,7 @@ class Trainer:
         # Step 1: u_ns by eq. (6).
         if U_ns is None:
             M_ns = self._ns_auto_size(X, Un) if self.ns_basis == "auto" else int(self.ns_basis)
-            basis, W, ns_cost, info, _ = self._step1(X, Un, M_ns)
+            basis, W, ns_cost, info, _ = self._step1(X, Un, M_ns, sub)
             ns_model = NullSpaceComponent(basis, W, scale)
             Uns = basis(X) @ W
             log.append(("step1/eq6", torch.stack(info.history).view(-1, B, 1)))
@@ -634,33 +743,54 @@ class Trainer:
             M_c = 16 if X.shape[-1] <= 2 else 20
         else:
             M_c = int(self.constraint_basis)
-        basis_c = RBFBasis.fit(X, M_c, self.centres, seed=self.seed, width_scale=self.constraint_width)
+        basis_c = RBFBasis.fit(
+            X if sub is None else X[:, sub],
+            M_c,
+            self.centres,
+            seed=self.seed,
+            width_scale=self.constraint_width,
+        )
         beta_c = basis_c(X) if M_c > 1 else Un.new_ones(B, N, 1)
         kinds = ("constant", "mixed", "rbf")
         if M_c == 1 or S_max == 0:
             choice = torch.zeros(B, dtype=torch.long, device=U.device)
         elif self.row_model == "auto":
-            choice = self._choose_rows(beta_c, Uns, Uts, Phi, R, S_max)
+            if sub is None:
+                choice = self._choose_rows(beta_c, Uns, Uts, Phi, R, S_max, self.groups)
+            else:
+                pick = lambda t: None if t is None else t[:, sub]  # noqa: E731
+                g_sub = None if self.groups is None else self.groups[sub.cpu()]
+                choice = self._choose_rows(pick(beta_c), pick(Uns), pick(Uts), pick(Phi), R, S_max, g_sub)
         else:
             choice = torch.full((B,), kinds.index(self.row_model), device=U.device)
         self._trace = [] if self.writer is not None else None
         try:
-            seqs = {
-                k: self._grow(beta_c, Uns, Uts, Phi, R, S_max, kinds[k]) for k in choice.unique().tolist()
-            }
+            if sub is None:
+                seqs = {
+                    k: self._grow(beta_c, Uns, Uts, Phi, R, S_max, kinds[k]) for k in choice.unique().tolist()
+                }
+            else:  # rows and rank on the subsample, then every kept row polished on all points
+                pk = lambda t: None if t is None else t[:, sub]  # noqa: E731
+                seqs = {
+                    k: self._grow(pk(beta_c), pk(Uns), pk(Uts), pk(Phi), R, S_max, kinds[k])
+                    for k in choice.unique().tolist()
+                }
+            seq = _merge(seqs, choice)
+            weights, active = seq["weights"], seq["active"]
+            rank = active.sum(1, keepdim=True)
+            pos = torch.arange(len(weights), device=U.device)[None]
+            rbf_row = (choice[:, None] == 2) | ((choice[:, None] == 1) & (pos == rank - 1))
+            if sub is not None and weights:
+                weights = self._polish_rows(weights, active, rbf_row, beta_c, Uns, Uts, Phi, R)
+                seq["E"] = self._eq10_per_rank(weights, beta_c, Uns, Uts, Phi)
             log.extend(self._trace or [])
         finally:
             self._trace = None
-        seq = _merge(seqs, choice)
-        weights, active = seq["weights"], seq["active"]
         eq10 = torch.full((B, S_max + 1), math.nan, dtype=U.dtype, device=U.device)
         eq10[:, : seq["E"].shape[1]] = seq["E"]
         # Drop trailing rows no problem kept.
         n_keep = int(active.sum(1).max()) if weights else 0
         cmodel = ConstraintModel(basis_c, weights[:n_keep], active[:, :n_keep].contiguous(), R, features)
-        rank = active.sum(1, keepdim=True)
-        pos = torch.arange(n_keep, device=U.device)[None]
-        rbf_row = (choice[:, None] == 2) | ((choice[:, None] == 1) & (pos == rank - 1))
-        row_kind = (rbf_row & active[:, :n_keep]).long()
+        row_kind = (rbf_row[:, :n_keep] & active[:, :n_keep]).long()
         info = TrainInfo(eq10, ns_cost, M_ns, M_c, row_kind[:, :n_keep], log, choice)
         return ns_model, cmodel, Uns * scale[:, None, None], info

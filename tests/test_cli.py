@@ -1,0 +1,356 @@
+"""The ``torch-constraints`` command line: subcommands end to end (subprocesses) on tiny data,
+and the one-line errors (exit status 2) of bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import torch_constraints as tc
+from torch_constraints import cli
+from torch_constraints.systems import toy
+from torch_constraints.systems.planar_arm import DEFAULT_URDF, PlanarArm
+
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+TOY_OPTS = ["--ns-basis", "9", "--constraint-basis", "4", "--quiet"]
+ERR = re.compile(r"^torch-constraints: error: \S.*\n$")
+
+
+def run_cli(*args, cwd=None, timeout=120):
+    return subprocess.run(
+        [sys.executable, "-m", "torch_constraints", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        cwd=cwd,
+        timeout=timeout,
+    )
+
+
+def call(capsys, *args) -> tuple[int, str, str]:
+    """``cli.main`` in-process: (exit status, stdout, stderr)."""
+    try:
+        rc = cli.main([str(a) for a in args])
+    except SystemExit as e:  # argparse: --help, usage errors
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def assert_error(rc, err, *fragments):
+    assert rc == 2, err
+    assert ERR.match(err), repr(err)  # exactly one line, no traceback
+    for f in fragments:
+        assert f in err, err
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """Toy (linear policy, rank 1) as .csv and .npz with truth; planar arm (x, z task) as .npz."""
+    d = tmp_path_factory.mktemp("data")
+    t = toy.generate("linear", 60, seed=0)
+    X, U = t.X[0].numpy(), t.U[0].numpy()
+    truth = {k: getattr(t, k)[0].numpy() for k in ("N", "pi", "u_ns", "u_ts")}
+    tc.io.write_csv(d / "toy.csv", X, U)
+    np.savez(d / "toy.npz", X=X, U=U, **truth)
+    a = PlanarArm().generate("xz", 4, 10, seed=0)
+    arm = {k: getattr(a, k).numpy() for k in ("X", "U", "N", "pi", "u_ns", "u_ts")}
+    np.savez(d / "arm.npz", groups=a.traj.numpy(), **arm)
+    return d
+
+
+@pytest.fixture(scope="module")
+def toy_model(data):
+    """``fit toy.csv`` in a subprocess: (model path, stdout)."""
+    model = data / "toy.pt"
+    r = run_cli("fit", data / "toy.csv", "--out", model, *TOY_OPTS)
+    assert r.returncode == 0, r.stderr
+    return model, r.stdout
+
+
+# ----------------------------------------------------------------------------- end to end
+def test_fit_csv(toy_model):
+    model, out = toy_model
+    m = tc.load(model)
+    printed = int(re.search(r"^rank (\d+) ", out, re.M).group(1))
+    assert printed == m.rank == 1  # the toy's linear constraint has rank 1
+    assert "eq. (10)" in out and f"saved {model}" in out
+    meta = json.loads((model.parent / "toy.pt.json").read_text())
+    assert meta["rank"] == 1 and meta["features"] is None and meta["options"]["ns_basis"] == 9
+
+
+def test_evaluate_npz_matches_library(data, toy_model, capsys):
+    model, _ = toy_model
+    r = run_cli("evaluate", model, data / "toy.npz", "--json")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    with np.load(data / "toy.npz") as f:
+        arrays = {k: f[k] for k in f.files}
+    X, U = arrays.pop("X"), arrays.pop("U")
+    want = tc.evaluate(tc.load(model), X, U, **arrays)
+    assert got["rank"] == int(want["rank"]) == 1
+    for k in ("NPPE", "NPOE", "NNCE"):
+        assert got["metrics"][k] == pytest.approx(float(want[k]), rel=1e-12, abs=1e-300)
+    assert got["missing_truth"] == {} and got["eq10"] >= 0
+    # the text form prints the same numbers, named by their equations
+    rc, out, _ = call(capsys, "evaluate", model, data / "toy.npz")
+    assert rc == 0
+    assert f"NPPE (eq. 14): {float(want['NPPE']):.4g}" in out
+    assert "NPOE (eq. 15)" in out and "NNCE (eq. 16)" in out and "rank 1" in out
+
+
+def test_evaluate_without_truth_says_what_is_absent(data, toy_model, capsys):
+    rc, out, _ = call(capsys, "evaluate", toy_model[0], data / "toy.csv")
+    assert rc == 0
+    assert "NPPE: no ground truth in toy.csv (absent: N, pi)" in out
+    assert "NNCE: no ground truth in toy.csv (absent: u_ns)" in out
+    assert "eq. (10)" in out
+
+
+def test_fit_jacobian_features_and_evaluate(data, tmp_path, capsys):
+    model = tmp_path / "arm.pt"
+    args = ["--features", "jacobian", "--urdf", DEFAULT_URDF, "--link", "end_effector"]
+    r = run_cli(
+        "fit", data / "arm.npz", "-o", model, *args, "--ns-basis", "8", "--constraint-basis", "4", "-q"
+    )
+    assert r.returncode == 0, r.stderr
+    assert "end_effector:v_x, end_effector:v_z, end_effector:w_y" in r.stdout
+    spec = json.loads((tmp_path / "arm.pt.json").read_text())["features"]
+    assert spec["rows"] == [0, 2, 4] and spec["joints"] == ["joint1", "joint2", "joint3"]
+    features, _ = cli.jacobian_features(spec["urdf"], spec["links"], spec["joints"], spec["rows"])
+    m = tc.load(model, features=features)
+    assert m.algorithm == 1 and int(re.search(r"^rank (\d+) ", r.stdout, re.M).group(1)) == m.rank
+    rc, out, err = call(capsys, "evaluate", model, data / "arm.npz", "--json")
+    assert rc == 0, err
+    with np.load(data / "arm.npz") as f:
+        a = {k: f[k] for k in f.files if k != "groups"}
+    want = tc.evaluate(m, a.pop("X"), a.pop("U"), **a)
+    assert json.loads(out)["metrics"]["NPPE"] == pytest.approx(float(want["NPPE"]), rel=1e-12)
+    # without its sidecar an Algorithm 1 model cannot be evaluated
+    (tmp_path / "arm.pt.json").unlink()
+    rc, _, err = call(capsys, "evaluate", model, data / "arm.npz")
+    assert_error(rc, err, "Algorithm 1", "arm.pt.json")
+
+
+def test_jacobian_features_are_the_planar_task_rows():
+    """Non-zero rows of the planar arm's 6xD Jacobian: v_x, v_z, w_y = (x, z, -psi) rows."""
+    features, spec = cli.jacobian_features(DEFAULT_URDF, ["end_effector"])
+    assert spec["rows"] == [0, 2, 4]
+    q = PlanarArm().sample_start(5, torch.Generator().manual_seed(1))
+    J = PlanarArm().task(q)[1]
+    torch.testing.assert_close(features(q), J * torch.tensor([1.0, 1.0, -1.0])[:, None])
+
+
+def test_help(capsys):
+    rc, out, _ = call(capsys, "reproduce", "--help")
+    assert rc == 0 and "--quick" in out and "table1" in out and "--results-dir" in out
+    for sub in ("fit", "evaluate"):
+        rc, out, _ = call(capsys, sub, "--help")
+        assert rc == 0 and "usage: torch-constraints " + sub in out
+
+
+def test_reproduce_quick_real_script(tmp_path):
+    """fig4 with one trial (~10 s): results in the given folder, experiments/results untouched."""
+    committed = [cli.EXPERIMENTS_DIR / "results" / f for f in ("fig4.md", "fig4.png")]
+    before = [p.stat().st_mtime if p.exists() else None for p in committed]
+    out = tmp_path / "res"
+    r = run_cli("reproduce", "fig4", "--quick", "--trials", "1", "--results-dir", out, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (out / "fig4.md").is_file() and (out / "fig4.png").is_file()
+    assert "over 1 trials" in (out / "fig4.md").read_text()
+    assert f"results written to {out}" in r.stdout
+    assert [p.stat().st_mtime if p.exists() else None for p in committed] == before
+
+
+# ----------------------------------------------------------------------------- reproduce logic
+FAKE_COMMON = """\
+from pathlib import Path
+RESULTS = Path(__file__).resolve().parent / "results"
+def write(name, text):
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / name).write_text(text)
+"""
+FAKE_SCRIPT = """\
+import sys
+from _common import write
+if __name__ == "__main__":
+    write("{name}.md", " ".join(sys.argv[1:]))
+"""
+
+
+@pytest.fixture
+def fake_experiments(tmp_path, monkeypatch):
+    exp = tmp_path / "experiments"
+    exp.mkdir()
+    (exp / "_common.py").write_text(FAKE_COMMON)
+    for name in cli.EXPERIMENTS:
+        (exp / f"{name}.py").write_text(FAKE_SCRIPT.format(name=name))
+    monkeypatch.setattr(cli, "EXPERIMENTS_DIR", exp)
+    monkeypatch.chdir(tmp_path)
+    return exp
+
+
+def test_reproduce_all_quick_goes_elsewhere(fake_experiments, tmp_path, capfd):
+    assert cli.main(["reproduce", "all", "--quick", "--trials", "3"]) == 0
+    out = capfd.readouterr().out
+    quick = tmp_path / cli.QUICK_DIR
+    got = {p.stem: p.read_text() for p in quick.glob("*.md")}
+    assert got == {
+        "table1": "--trials 3",
+        "fig4": "--trials 3",
+        "table2": "--batch 1 --trials 3",
+        "fig5": "--quick",
+        "ar10": "--batch 1 --restarts 1 --trials 3",
+    }
+    assert not (fake_experiments / "results").exists()
+    assert "fig5.py has no --trials" in out and f"results written to {quick}" in out
+
+
+def test_reproduce_full_writes_the_committed_results(fake_experiments, capfd):
+    assert cli.main(["reproduce", "table1", "--trials", "5"]) == 0
+    assert (fake_experiments / "results" / "table1.md").read_text() == "--trials 5"
+    assert cli.main(["reproduce", "fig5", "--device", "cpu"]) == 0
+    assert (fake_experiments / "results" / "fig5.md").read_text() == ""
+
+
+def test_reproduce_guards_the_committed_results(fake_experiments, tmp_path, capfd):
+    (fake_experiments / "fig4.py").write_text(  # ignores the redirection
+        "from pathlib import Path\nd = Path(__file__).parent / 'results'\n"
+        "d.mkdir()\n(d / 'x.md').write_text('')\n"
+    )
+    assert cli.main(["reproduce", "fig4", "--quick"]) == 0
+    assert "warning: x.md in" in capfd.readouterr().err
+
+
+def test_reproduce_errors(fake_experiments, monkeypatch, capsys):
+    rc, _, err = call(capsys, "reproduce", "table1", "--device", "cuda")
+    assert_error(rc, err, "CPU only")
+    rc, _, err = call(capsys, "reproduce", "table3")
+    assert_error(rc, err, "invalid choice: 'table3'")
+    rc, _, err = call(capsys, "reproduce", "table1", "--trials", "0")
+    assert_error(rc, err, "--trials", "positive integer")
+    monkeypatch.setattr(cli, "EXPERIMENTS_DIR", fake_experiments.parent / "nowhere")
+    rc, _, err = call(capsys, "reproduce", "table1")
+    assert_error(rc, err, "source checkout")
+
+
+# ----------------------------------------------------------------------------- bad input
+def test_missing_file_console_script(tmp_path):
+    """The installed ``torch-constraints`` (else ``-m``): one line on stderr, status 2."""
+    script = Path(sys.executable).with_name("torch-constraints")
+    cmd = [str(script)] if script.is_file() else [sys.executable, "-m", "torch_constraints"]
+    args = ["fit", tmp_path / "nope.csv", "--out", tmp_path / "m.pt"]
+    r = subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True, env=ENV, timeout=60)
+    assert_error(r.returncode, r.stderr, "no data file at", "nope.csv")
+    assert r.stdout == ""
+
+
+def test_csv_missing_u_column(tmp_path, capsys):
+    p = tmp_path / "bad.csv"
+    p.write_text("x0,x1,u1\n0,1,2\n1,2,3\n")
+    rc, _, err = call(capsys, "fit", p, "--out", tmp_path / "m.pt")
+    assert_error(rc, err, "bad.csv: missing column(s) u0")
+    p.write_text("x0,x1\n0,1\n")
+    rc, _, err = call(capsys, "fit", p, "--out", tmp_path / "m.pt")
+    assert_error(rc, err, "no u0, u1, … columns")
+
+
+def test_csv_nan_row(tmp_path, capsys):
+    p = tmp_path / "nan.csv"
+    rows = "\n".join(f"{i},{i + 1},{i % 3},1" for i in range(6)).split("\n")
+    rows[3] = "3,4,nan,1"  # line 5 of the file (line 1 is the header)
+    p.write_text("x0,x1,u0,u1\n" + "\n".join(rows) + "\n")
+    rc, _, err = call(capsys, "fit", p, "--out", tmp_path / "m.pt")
+    assert_error(rc, err, "NaN/Inf in 1 row(s), at line(s) 5", "column u0 = 'nan'")
+
+
+def test_csv_other_problems(tmp_path, capsys):
+    cases = {
+        "x0,u0,t\n1,2,3\n": "unknown column(s) 't'",
+        "x0,u0\n1,2\n3\n": "line 3 has 1 fields",
+        "x0,u0\n1,abc\n": "line 2, column u0: not a number: 'abc'",
+        "x0,x0,u0\n1,2,3\n": "duplicate column(s) x0",
+    }
+    for i, (text, msg) in enumerate(cases.items()):
+        p = tmp_path / f"c{i}.csv"
+        p.write_text(text)
+        rc, _, err = call(capsys, "fit", p, "--out", tmp_path / "m.pt")
+        assert_error(rc, err, msg)
+
+
+def test_npz_row_mismatch_and_nan(tmp_path, capsys):
+    p = tmp_path / "bad.npz"
+    np.savez(p, X=np.zeros((5, 2)), U=np.ones((4, 2)))
+    rc, _, err = call(capsys, "fit", p, "--out", tmp_path / "m.pt")
+    assert_error(rc, err, "bad.npz: X has 5 rows but U has 4")
+    U = np.ones((5, 2))
+    U[2, 1] = np.inf
+    np.savez(p, X=np.zeros((5, 2)), U=U)
+    rc, _, err = call(capsys, "fit", p, "--out", tmp_path / "m.pt")
+    assert_error(rc, err, "U has NaN/Inf in 1 row(s), at index(es) 2 (0-based)")
+    np.savez(p, X=np.zeros((5, 2)), U=np.ones((5, 2)), N=np.zeros((5, 2)))
+    rc, _, err = call(capsys, "fit", p, "--out", tmp_path / "m.pt")
+    assert_error(rc, err, "N must have shape (N, Q, Q) = (5, 2, 2), got (5, 2)")
+
+
+def test_bad_options(data, tmp_path, capsys):
+    m = tmp_path / "m.pt"
+    csv = data / "toy.csv"
+    cases = [
+        (["fit", csv, "--out", m, "--bogus"], "unrecognized arguments: --bogus"),
+        (["fit", csv], "the following arguments are required: --out"),
+        (["fit", csv, "--out", m, "--ns-basis", "0"], "argument --ns-basis: expected a positive integer"),
+        (["fit", csv, "--out", m, "--max-rank", "-1"], "argument --max-rank"),
+        (["fit", csv, "--out", m, "--features", "rbf"], "invalid choice: 'rbf'"),
+        (
+            ["fit", csv, "--out", m, "--ns-basis", "500"],
+            "ns_basis=500 basis functions but only 60 data points",
+        ),
+        (["fit", csv, "--out", tmp_path / "no" / "m.pt"], "does not exist"),
+        (["fit", csv, "--out", m, "--features", "jacobian"], "needs --urdf FILE and --link NAME"),
+        (["fit", csv, "--out", m, "--urdf", DEFAULT_URDF], "need --features jacobian"),
+        (["fit", csv, "--out", m, "--device", "nonsense"], "--device 'nonsense'"),
+        (["frobnicate"], "invalid choice: 'frobnicate'"),
+        ([], "the following arguments are required: COMMAND"),
+    ]
+    if not torch.cuda.is_available():
+        cases.append((["fit", csv, "--out", m, "--device", "cuda"], "CUDA is not available"))
+    for args, msg in cases:
+        rc, _, err = call(capsys, *args)
+        assert_error(rc, err, msg)
+    assert not m.exists()
+
+
+def test_debug_env_shows_the_traceback(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_CONSTRAINTS_DEBUG", "1")
+    with pytest.raises(cli.CLIError, match="no data file at"):
+        cli.main(["fit", str(tmp_path / "nope.csv"), "--out", str(tmp_path / "m.pt")])
+
+
+def test_jacobian_errors(data, tmp_path, capsys):
+    base = ["fit", data / "toy.csv", "--out", tmp_path / "m.pt", "--features", "jacobian"]
+    rc, _, err = call(capsys, *base, "--urdf", DEFAULT_URDF, "--link", "end_effector")
+    assert_error(rc, err, "P=2 state and Q=2 action columns", "D=3 joints")
+    rc, _, err = call(capsys, *base, "--urdf", DEFAULT_URDF, "--link", "hand")
+    assert_error(rc, err, "unknown link 'hand'")
+    rc, _, err = call(capsys, *base, "--urdf", tmp_path / "none.urdf", "--link", "x")
+    assert_error(rc, err, "URDF file not found")
+
+
+def test_evaluate_dimension_mismatch_and_bad_model(data, toy_model, tmp_path, capsys):
+    rc, _, err = call(capsys, "evaluate", toy_model[0], data / "arm.npz")
+    assert_error(rc, err, "P=3 state and Q=3 action columns", "trained on P=2 and Q=2")
+    rc, _, err = call(capsys, "evaluate", tmp_path / "none.pt", data / "toy.npz")
+    assert_error(rc, err, "no model file at")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a model")
+    rc, _, err = call(capsys, "evaluate", junk, data / "toy.npz")
+    assert_error(rc, err, "not a readable torch_constraints model file")

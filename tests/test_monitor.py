@@ -1,0 +1,116 @@
+"""Tensorboard monitoring (torch_constraints.monitor), tc.evaluate and progress bars."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from tqdm import tqdm
+
+import torch_constraints as tc
+from torch_constraints.systems import toy
+
+
+@pytest.fixture(scope="module")
+def data():
+    train = toy.generate("limit_cycle", 150, seed=0)[0]
+    test = toy.generate("limit_cycle", 150, seed=1, theta=train.theta)[0]
+    return train, test
+
+
+def events(run_dir: str) -> EventAccumulator:
+    ea = EventAccumulator(run_dir, size_guidance={"scalars": 0, "images": 0})
+    ea.Reload()
+    return ea
+
+
+def test_logged_tags_and_eq10_match_the_trainer(data, tmp_path):
+    train, _ = data
+    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="toy")
+    assert model.run_dir == os.fspath(tmp_path / "toy")
+    ea = events(model.run_dir)
+    scalars = set(ea.Tags()["scalars"])
+    assert {"step1/eq6/restart0", "rank/eq10", "rank/chosen", "rank/eq10_chosen"} <= scalars
+    row_tags = [t for t in scalars if t.startswith("rows/") and t.endswith("/restart0")]
+    assert any("/row0/" in t for t in row_tags)
+    assert any("refine_eq10" in t for t in row_tags)  # the last kept row's eq. (10) refit
+    # eq. (10) at every candidate rank equals the Trainer's own (stored as float32)
+    logged = {e.step: e.value for e in ea.Scalars("rank/eq10")}
+    eq10 = model.eq10
+    assert sorted(logged) == [s for s in range(len(eq10)) if math.isfinite(float(eq10[s]))]
+    for s, v in logged.items():
+        assert v == pytest.approx(float(eq10[s]), rel=1e-6)
+    assert ea.Scalars("rank/chosen")[0].value == model.rank == 1
+    assert ea.Scalars("rank/eq10_chosen")[0].value == pytest.approx(float(eq10[model.rank]), rel=1e-6)
+    # step 1: eq. (6) falls (LM accepts only decreasing steps) and ends at the model's cost
+    e6 = [e.value for e in ea.Scalars("step1/eq6/restart0")]
+    assert all(b <= a * (1 + 1e-6) for a, b in zip(e6, e6[1:], strict=False))
+    assert e6[-1] == pytest.approx(float(model._ns_cost[0]), rel=1e-5, abs=1e-12)
+    assert {"figures/rank_curve", "figures/field"} <= set(ea.Tags()["images"])
+    # hparams sit in the same run folder
+    assert "hparam/rank" in scalars and ea.Scalars("hparam/rank")[0].value == 1
+
+
+def test_runs_side_by_side(data, tmp_path):
+    train, _ = data
+    a = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="same", max_rank=1)
+    b = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="same", max_rank=1)
+    c = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, max_rank=1)
+    assert a.run_dir != b.run_dir and b.run_dir.endswith("same-2")
+    assert os.path.basename(c.run_dir).endswith("-alg2")
+    assert sorted(os.listdir(tmp_path)) == sorted(os.path.basename(m.run_dir) for m in (a, b, c))
+    with pytest.raises(ValueError, match="run_name"):
+        tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="../escape")
+
+
+def test_batched_runs_log_each_problem(tmp_path):
+    d = toy.generate("linear", 100, trials=2, seed=3)
+    models = tc.learn_constraints(d.X, d.U, log_dir=tmp_path, run_name="batch")
+    ea = events(models.run_dir)
+    for b in range(2):
+        assert ea.Scalars(f"problem{b}/rank/chosen")[0].value == int(models.ranks[b])
+        logged = [e.value for e in ea.Scalars(f"problem{b}/rank/eq10")]
+        finite = [float(v) for v in models.eq10[b] if math.isfinite(float(v))]
+        assert logged == pytest.approx(finite, rel=1e-6)
+
+
+def test_evaluate_matches_hand_computed_metrics_and_logs_them(data, tmp_path):
+    train, test = data
+    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="ev")
+    out = tc.evaluate(model, test.X, test.U, N=test.N, pi=test.pi, u_ns=test.u_ns, log_dir=True)
+    Nl = model.projection(test.X)
+    assert out["rank"] == 1
+    assert float(out["NPPE"]) == pytest.approx(float(tc.nppe(test.N, Nl, test.pi, test.U)), rel=1e-12)
+    assert float(out["NPOE"]) == pytest.approx(
+        float(tc.npoe(Nl, test.u_ns, test.U - test.u_ns, test.U)), rel=1e-12
+    )
+    assert float(out["NNCE"]) == pytest.approx(
+        float(tc.nnce(test.u_ns, model.null_space_component(test.X), test.U)), rel=1e-12
+    )
+    ea = events(model.run_dir)
+    for k in ("NPPE", "NPOE", "NNCE"):
+        assert ea.Scalars(f"eval/{k}")[0].value == pytest.approx(float(out[k]), rel=1e-6)
+    assert "figures/field_vs_truth" in ea.Tags()["images"]
+    # only what the truth allows; bad truth is refused by name
+    assert set(tc.evaluate(model, test.X, test.U)) == {"rank"}
+    with pytest.raises(ValueError, match="both N and pi"):
+        tc.evaluate(model, test.X, test.U, N=test.N)
+    with pytest.raises(ValueError, match="u_ns must have shape"):
+        tc.evaluate(model, test.X, test.U, u_ns=test.u_ns[:10])
+    with pytest.raises(ValueError, match="log_dir=True"):
+        plain = tc.learn_constraints(train.X, train.U, max_rank=1)
+        tc.evaluate(plain, test.X, test.U, u_ns=test.u_ns, log_dir=True)
+
+
+def test_progress_bars_close(data, capsys):
+    train, _ = data
+    before = len(tqdm._instances)
+    tc.learn_constraints(train.X, train.U, progress=True)
+    err = capsys.readouterr().err
+    assert "step 1 (eq. 6)" in err and "rank" in err
+    assert len(tqdm._instances) == before  # every bar was closed
+    tc.learn_constraints(train.X, train.U)
+    assert capsys.readouterr().err == ""  # quiet by default

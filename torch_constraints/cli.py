@@ -1,0 +1,582 @@
+"""The ``torch-constraints`` command line (also ``python -m torch_constraints``).
+
+Subcommands:
+
+* ``fit DATA --out MODEL``: learn ``u~_ns`` (eq. 6), the rows of ``A~`` and the rank (eq. 10)
+  from a recording (:func:`torch_constraints.io.read_recording`); Algorithm 2 (RBF rows) by
+  default, Algorithm 1 with ``--features jacobian`` (candidate rows: the geometric Jacobian of
+  ``--link`` of ``--urdf`` at ``q = x``). Writes ``MODEL`` and the sidecar ``MODEL.json``.
+* ``evaluate MODEL DATA``: rank, eq. (10) on ``DATA`` and, where ``DATA`` holds ground truth,
+  NPPE (eq. 14), NPOE (eq. 15), NNCE (eq. 16).
+* ``reproduce NAME``: run the experiment scripts of ``experiments/`` (a source checkout).
+
+Bad input (files, columns, values, options) exits with status 2 and one line on stderr,
+``torch-constraints: error: <reason>`` (set ``TORCH_CONSTRAINTS_DEBUG=1`` for the traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PROG = "torch-constraints"
+#: The repository's experiment scripts (present in a source checkout / editable install).
+EXPERIMENTS_DIR = Path(__file__).resolve().parents[1] / "experiments"
+#: ``name: (takes --trials, arguments of a --quick smoke run)``; ``--trials`` overrides the quick one.
+EXPERIMENTS = {
+    "table1": (True, ["--trials", "2"]),
+    "fig4": (True, ["--trials", "2"]),
+    "table2": (True, ["--trials", "1", "--batch", "1"]),
+    "fig5": (False, ["--quick"]),
+    "ar10": (True, ["--trials", "1", "--batch", "1", "--restarts", "1"]),
+}
+QUICK_DIR = Path("runs") / "reproduce-quick"
+#: Rows of a link's geometric Jacobian (:meth:`KinematicChain.jacobian`).
+JACOBIAN_ROWS = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
+METRICS = (("NPPE", "eq. 14", ("N", "pi")), ("NPOE", "eq. 15", ("u_ns",)), ("NNCE", "eq. 16", ("u_ns",)))
+SIDECAR_FORMAT = "torch_constraints.cli.model"
+
+# Run an experiment script with experiments/_common.RESULTS pointed elsewhere (the scripts
+# write all their files through it), exactly as ``python experiments/NAME.py ARGS`` otherwise.
+_SHIM = """\
+import runpy, sys
+from pathlib import Path
+script, results = sys.argv[1], sys.argv[2]
+sys.path[0] = str(Path(script).parent)
+import _common
+if not hasattr(_common, "RESULTS"):
+    sys.exit("torch-constraints: error: experiments/_common.py has no RESULTS folder to redirect")
+_common.RESULTS = Path(results)
+sys.argv = [script, *sys.argv[3:]]
+runpy.run_path(script, run_name="__main__")
+"""
+
+
+class CLIError(Exception):
+    """Bad input: reported as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line (``torch-constraints: error: ...``), exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{PROG}: error: {_one_line(message)} (see '{self.prog} --help')\n")
+
+
+class _Help(argparse.HelpFormatter):
+    """Shows an option's default where it has one (not None/False) and the help does not."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        if (
+            action.option_strings
+            and "default" not in h
+            and action.default not in (None, False, "==SUPPRESS==")
+        ):
+            h += " (default: %(default)s)"
+        return h
+
+
+class _RawHelp(_Help, argparse.RawDescriptionHelpFormatter):
+    """:class:`_Help` that keeps the description's and epilog's line breaks."""
+
+
+def _one_line(msg) -> str:
+    return " ".join(str(msg).split())
+
+
+@contextlib.contextmanager
+def _user_errors(what: str | None = None):
+    """Turn the library's input errors (ValueError, TypeError, FileNotFoundError) into CLIError."""
+    try:
+        yield
+    except (ValueError, TypeError, FileNotFoundError) as e:
+        raise CLIError(f"{what}: {e}" if what else str(e)) from e
+
+
+# ------------------------------------------------------------------------------ option types
+def _basis(s: str):
+    if s == "auto":
+        return s
+    try:
+        v = int(s)
+    except ValueError:
+        v = 0
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'auto', got {s!r}")
+    return v
+
+
+def _nonneg_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {s!r}")
+    return v
+
+
+def _pos_int(s: str) -> int:
+    v = _nonneg_int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}")
+    return v
+
+
+def _names(s: str) -> list[str]:
+    names = [n.strip() for n in s.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {s!r}")
+    return names
+
+
+def _device(name: str | None):
+    """``torch.device`` of ``--device``, checked to exist here (None: the CPU)."""
+    if name is None:
+        return None
+    import torch
+
+    try:
+        dev = torch.device(name)
+    except RuntimeError as e:
+        raise CLIError(f"--device {name!r}: {e}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise CLIError(f"--device {name}: CUDA is not available on this machine")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise CLIError(f"--device {name}: MPS is not available on this machine")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise CLIError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return dev
+
+
+def _g(v: float) -> str:
+    return f"{v:.4g}"
+
+
+# ------------------------------------------------------------------------------ features
+def jacobian_features(urdf, links: list[str], joints: list[str] | None = None, rows=None, device=None):
+    """Candidate rows ``Phi(x)`` of ``A = Lam Phi`` (Algorithm 1): rows of the geometric Jacobian of
+    ``links`` (``[v; w]`` in the root frame, 6 per link, links stacked) at ``q = x``.
+
+    ``rows=None`` keeps the rows that are not identically zero — judged at 8 random
+    configurations (seed 0) within the joint limits (``[-pi, pi]`` where unbounded), e.g.
+    ``v_x, v_z, w_y`` of a planar x-z arm. Returns ``(features, spec)``, ``spec`` the JSON-able
+    description that rebuilds the same features (stored in the model's sidecar).
+    """
+    import torch
+
+    from .kinematics import KinematicChain
+
+    urdf = Path(urdf).resolve()
+    with _user_errors():
+        chain = KinematicChain(urdf, links, joints=joints, dtype=torch.float64, device=device)
+    n_rows = 6 * len(links)
+    if rows is None:
+        lim = chain.limits.cpu()
+        lo = torch.where(torch.isfinite(lim[:, 0]), lim[:, 0], torch.full_like(lim[:, 0], -math.pi))
+        hi = torch.where(torch.isfinite(lim[:, 1]), lim[:, 1], torch.full_like(lim[:, 1], math.pi))
+        gen = torch.Generator().manual_seed(0)
+        q = lo + (hi - lo) * torch.rand(8, chain.n_joints, generator=gen, dtype=torch.float64)
+        size = chain.jacobian(q).abs().amax(dim=(0, 2)).cpu()  # (6L,)
+        rows = [i for i in range(n_rows) if size[i] > 1e-12 * max(1.0, float(size.max()))]
+        if not rows:
+            raise CLIError(f"--link {','.join(links)}: the Jacobian is zero (a link that does not move?)")
+    rows = [int(r) for r in rows]
+    if not rows or min(rows) < 0 or max(rows) >= n_rows:
+        raise CLIError(f"Jacobian rows {rows} out of range for {n_rows} rows")
+    idx = torch.tensor(rows, device=chain.device)
+
+    def features(X):
+        return chain.jacobian(X)[:, idx]
+
+    spec = {
+        "kind": "jacobian",
+        "urdf": os.fspath(urdf),
+        "links": list(links),
+        "joints": chain.joint_names,
+        "rows": rows,
+        "row_names": [f"{links[r // 6]}:{JACOBIAN_ROWS[r % 6]}" for r in rows],
+    }
+    return features, spec
+
+
+def _check_joint_data(spec: dict, P: int, Q: int, what: str) -> None:
+    D = len(spec["joints"])
+    if P != D or Q != D:
+        raise CLIError(
+            f"{what} has P={P} state and Q={Q} action columns, but --features jacobian needs the "
+            f"D={D} joints {spec['joints']} of the URDF as both (x = q, u = qdot); choose them with --joints"
+        )
+
+
+def _sidecar(model_path: Path) -> Path:
+    return model_path.with_name(model_path.name + ".json")
+
+
+# ------------------------------------------------------------------------------ fit
+def cmd_fit(args) -> int:
+    """Learn a model from a recording and save it (and its sidecar ``MODEL.json``)."""
+    from . import api, io
+
+    out = Path(args.out)
+    if out.is_dir():
+        raise CLIError(f"--out {out} is a folder; give a file name, e.g. {out / 'model.pt'}")
+    if not out.parent.is_dir():
+        raise CLIError(f"--out {out}: folder {out.parent} does not exist")
+    if args.features != "jacobian" and (args.urdf or args.link or args.joints):
+        raise CLIError("--urdf, --link and --joints need --features jacobian")
+    if args.features == "jacobian" and not (args.urdf and args.link):
+        raise CLIError("--features jacobian needs --urdf FILE and --link NAME")
+    device = _device(args.device)
+    with _user_errors():
+        rec = io.read_recording(args.data)
+    Np, P = rec.X.shape
+    Q = rec.U.shape[1]
+    features, spec = None, None
+    if args.features == "jacobian":
+        features, spec = jacobian_features(args.urdf, args.link, args.joints, device=device)
+        _check_joint_data(spec, P, Q, str(args.data))
+    ng = "" if rec.groups is None else f", {len(set(rec.groups.tolist()))} groups"
+    print(f"data {args.data}: {Np} points, P={P} state and Q={Q} action columns{ng}")
+    if spec is not None:
+        print(f"candidate rows (Algorithm 1): {', '.join(spec['row_names'])}")
+    options = dict(
+        ns_basis=args.ns_basis,
+        constraint_basis=args.constraint_basis,
+        centres=args.centres,
+        max_rank=args.max_rank,
+        seed=args.seed,
+    )
+    t0 = time.perf_counter()
+    with _user_errors():
+        model = api.learn_constraints(
+            rec.X,
+            rec.U,
+            features=features,
+            groups=rec.groups,
+            device=device,
+            log_dir=args.log_dir,
+            run_name=args.run_name,
+            progress=not args.quiet,
+            **options,
+        )
+    seconds = time.perf_counter() - t0
+    try:
+        model.save(out)
+        meta = {
+            "format": SIDECAR_FORMAT,
+            "version": 1,
+            "data": os.fspath(Path(args.data).resolve()),
+            "features": spec,
+            "options": options,
+            "rank": model.rank,
+            "algorithm": model.algorithm,
+            "seconds": seconds,
+            "run_dir": model.run_dir,
+        }
+        _sidecar(out).write_text(json.dumps(meta, indent=2) + "\n")
+    except OSError as e:
+        raise CLIError(f"cannot write the model to {out}: {e}") from e
+    cfg = model.config
+    print(
+        f"rank {model.rank} (Algorithm {model.algorithm}; ns_basis={cfg['ns_basis']}, "
+        f"constraint_basis={cfg['constraint_basis']}) in {seconds:.2f} s"
+    )
+    curve = [f"{s}: {_g(v)}" for s, v in enumerate(model.eq10.tolist()) if math.isfinite(v)]
+    print(f"eq. (10) on the training data after 0, 1, ... rows (normalised): {'  '.join(curve)}")
+    print(f"saved {out} (and {_sidecar(out).name})")
+    if model.run_dir is not None:
+        print(f"tensorboard run {model.run_dir}: view with  tensorboard --logdir {args.log_dir}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ evaluate
+def _load_model(path: Path, device, urdf_override: str | None):
+    from . import api
+
+    side = _sidecar(path)
+    spec = None
+    if side.is_file():
+        try:
+            meta = json.loads(side.read_text())
+            spec = meta["features"] if meta.get("format") == SIDECAR_FORMAT else None
+        except (ValueError, KeyError, TypeError) as e:
+            raise CLIError(f"{side}: not a readable model sidecar ({e})") from None
+    features = None
+    if spec is not None:
+        if spec.get("kind") != "jacobian":
+            raise CLIError(f"{side}: unknown features {spec.get('kind')!r}")
+        urdf = urdf_override or spec["urdf"]
+        if not Path(urdf).is_file():
+            raise CLIError(f"{side} names the URDF {urdf}, which is missing: pass --urdf FILE")
+        features, _ = jacobian_features(urdf, spec["links"], spec["joints"], spec["rows"], device=device)
+    try:
+        return api.load(path, map_location=device, features=features), spec
+    except ValueError as e:
+        if features is None and "Alg. 1" in str(e):
+            raise CLIError(
+                f"{path} was learnt with --features (Algorithm 1); its features are described in "
+                f"{side.name}, which is missing"
+            ) from None
+        raise CLIError(str(e)) from None
+    except FileNotFoundError as e:
+        raise CLIError(str(e)) from None
+
+
+def cmd_evaluate(args) -> int:
+    """Rank, eq. (10) and, with ground truth in DATA, NPPE/NPOE/NNCE (eq. 14-16)."""
+    import torch
+
+    from . import io
+    from .evaluation import evaluate
+    from .metrics import total_variance
+    from .objectives import eq10
+
+    device = _device(args.device)
+    model, spec = _load_model(Path(args.model), device, args.urdf)
+    if model.batched:
+        raise CLIError(f"{args.model} is a batched model (B={model.batch_size}); evaluate takes one problem")
+    with _user_errors():
+        rec = io.read_recording(args.data)
+    P, Q = model.config["state_dim"], model.config["action_dim"]
+    if rec.X.shape[1] != P or rec.U.shape[1] != Q:
+        raise CLIError(
+            f"{args.data} has P={rec.X.shape[1]} state and Q={rec.U.shape[1]} action columns, but the "
+            f"model {args.model} was trained on P={P} and Q={Q}"
+        )
+    truth = dict(rec.truth)
+    if ("N" in truth) != ("pi" in truth):
+        for k in ("N", "pi"):  # NPPE needs both; reported as absent below
+            truth.pop(k, None)
+    with _user_errors():
+        res = evaluate(model, rec.X, rec.U, **truth)
+        X = torch.as_tensor(rec.X, dtype=model.dtype, device=model.device)
+        U = torch.as_tensor(rec.U, dtype=model.dtype, device=model.device)
+        e10 = None
+        if model._ns is not None:  # a truth-free score: eq. (10) with the model's own u~_ns
+            u_ns = model.null_space_component(X)
+            e10 = eq10(u_ns, U - u_ns, model.projection(X)) / (X.shape[0] * total_variance(U))
+    metrics = {k: float(res[k]) for k, _, _ in METRICS if k in res}
+    missing = {k: [a for a in need if a not in rec.truth] for k, _, need in METRICS if k not in res}
+    if "NNCE" in missing and not missing["NNCE"]:
+        missing.pop("NNCE")  # u_ns present: a model without step 1 (no u~_ns) has no NNCE
+    out = {
+        "model": os.fspath(args.model),
+        "data": os.fspath(args.data),
+        "points": int(rec.X.shape[0]),
+        "rank": int(res["rank"]),
+        "algorithm": model.algorithm,
+        "eq10": None if e10 is None else float(e10),
+        "metrics": metrics,
+        "missing_truth": missing,
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    alg = "Algorithm 1, rows " + ", ".join(spec["row_names"]) if spec else f"Algorithm {model.algorithm}"
+    print(f"model {args.model}: rank {out['rank']} ({alg}), P={P}, Q={Q}")
+    print(f"data {args.data}: {out['points']} points")
+    if e10 is not None:
+        print(f"  eq. (10) with the model's u~_ns (normalised by N sigma_u^2): {_g(out['eq10'])}")
+    for k, eq, _ in METRICS:
+        if k in metrics:
+            print(f"  {k} ({eq}): {_g(metrics[k])}")
+    for k, absent in missing.items():
+        print(f"  {k}: no ground truth in {Path(args.data).name} (absent: {', '.join(absent)})")
+    if missing and Path(args.data).suffix.lower() == ".csv":
+        print("  (a .csv holds no ground truth; store N, pi, u_ns, u_ts arrays in an .npz for the metrics)")
+    return 0
+
+
+# ------------------------------------------------------------------------------ reproduce
+def _snapshot(folder: Path) -> dict[str, float]:
+    return {p.name: p.stat().st_mtime for p in folder.iterdir() if p.is_file()} if folder.is_dir() else {}
+
+
+def cmd_reproduce(args) -> int:
+    """Run experiment scripts of ``experiments/`` (one subprocess each, ``sys.executable``)."""
+    if not (EXPERIMENTS_DIR / "_common.py").is_file():
+        raise CLIError(
+            f"no experiment scripts at {EXPERIMENTS_DIR}: 'reproduce' needs a source checkout "
+            "(pip install -e .) of the repository"
+        )
+    if args.device is not None and args.device.split(":")[0] != "cpu":
+        raise CLIError(
+            f"--device {args.device}: the experiment scripts run on the CPU only (they take no device "
+            "option); use 'torch-constraints fit --device' to learn on a GPU"
+        )
+    committed = EXPERIMENTS_DIR / "results"
+    results = Path(args.results_dir) if args.results_dir else (QUICK_DIR if args.quick else committed)
+    results = results.resolve()
+    redirect = results != committed.resolve()
+    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
+    results.mkdir(parents=True, exist_ok=True)
+    before = _snapshot(committed)
+    for name in names:
+        takes_trials, quick = EXPERIMENTS[name]
+        script_args = list(quick) if args.quick else []
+        if args.trials is not None:
+            if takes_trials:
+                if "--trials" in script_args:
+                    i = script_args.index("--trials")
+                    del script_args[i : i + 2]
+                script_args += ["--trials", str(args.trials)]
+            else:
+                print(f"note: {name}.py has no --trials option (one training set per task space); ignored")
+        script = EXPERIMENTS_DIR / f"{name}.py"
+        shown = " ".join([f"python experiments/{name}.py", *script_args])
+        print(f"== {name}: {shown}" + (f"  (results -> {results})" if redirect else ""), flush=True)
+        cmd = [sys.executable, os.fspath(script), *script_args]
+        if redirect:
+            cmd = [sys.executable, "-c", _SHIM, os.fspath(script), os.fspath(results), *script_args]
+        t0 = time.time()
+        rc = subprocess.call(cmd)
+        if rc != 0:
+            print(f"{PROG}: {name}.py failed (exit status {rc})", file=sys.stderr)
+            return 1
+        new = sorted(p.name for p in results.iterdir() if p.is_file() and p.stat().st_mtime >= t0 - 1)
+        print(
+            f"== {name}: done in {time.time() - t0:.0f} s; wrote {', '.join(new) or 'nothing'} in {results}"
+        )
+    if redirect:
+        changed = sorted(k for k, v in _snapshot(committed).items() if before.get(k) != v)
+        if changed:  # by a script that ignores the redirection, or by another process
+            print(
+                f"{PROG}: warning: {', '.join(changed)} in {committed} changed during the run",
+                file=sys.stderr,
+            )
+    print(f"results written to {results}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ parser
+def build_parser() -> argparse.ArgumentParser:
+    fmt = _Help
+    p = _Parser(
+        prog=PROG,
+        description="Learn task constraints in the operational space formulation "
+        "(Lin, Ray & Howard, ICRA 2017) from recorded states and actions.",
+        epilog="examples:\n"
+        "  torch-constraints fit demo.csv --out model.pt --log-dir runs\n"
+        "  torch-constraints fit arm.npz --out arm.pt --features jacobian \\\n"
+        "      --urdf urdf/planar_3link.urdf --link end_effector\n"
+        "  torch-constraints evaluate model.pt test.npz\n"
+        "  torch-constraints reproduce table1 --quick\n"
+        "Run 'torch-constraints COMMAND --help' for a command's options.",
+        formatter_class=_RawHelp,
+    )
+    from . import __version__
+
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+
+    f = sub.add_parser(
+        "fit",
+        help="learn a constraint model from a recording",
+        description="Learn u~_ns (eq. 6), the rows of A~ (Alg. 2, or Alg. 1 with --features) and "
+        "the rank (eq. 10) from DATA; save the model to MODEL and a sidecar MODEL.json.",
+        formatter_class=fmt,
+    )
+    f.add_argument(
+        "data", metavar="DATA", help=".npz (arrays X, U, optional groups) or .csv (x0.., u0.., group)"
+    )
+    f.add_argument("--out", "-o", required=True, metavar="MODEL", help="model file to write (e.g. model.pt)")
+    f.add_argument(
+        "--features",
+        choices=("none", "jacobian"),
+        default="none",
+        help="none: RBF rows (Algorithm 2); jacobian: select rows of the URDF Jacobian (Algorithm 1)",
+    )
+    f.add_argument("--urdf", metavar="FILE", help="URDF of the robot (--features jacobian)")
+    f.add_argument(
+        "--link",
+        type=_names,
+        metavar="NAME[,NAME]",
+        help="link(s) whose geometric Jacobian rows are the candidates (--features jacobian)",
+    )
+    f.add_argument(
+        "--joints",
+        type=_names,
+        metavar="J1,J2,..",
+        help="the joints forming x = q (default: all actuated joints of the URDF, in order)",
+    )
+    f.add_argument("--ns-basis", type=_basis, default=16, metavar="M", help="RBFs of u~_ns, or 'auto'")
+    f.add_argument(
+        "--constraint-basis", type=_basis, default=16, metavar="M", help="RBFs of the rows, or 'auto'"
+    )
+    f.add_argument("--centres", choices=("auto", "grid", "kmeans"), default="auto", help="RBF centres")
+    f.add_argument("--max-rank", type=_nonneg_int, default=None, metavar="S", help="most rows (default Q)")
+    f.add_argument("--seed", type=int, default=0, help="seed of every random choice")
+    f.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
+    f.add_argument("--log-dir", metavar="DIR", help="write a tensorboard run to DIR/RUN")
+    f.add_argument("--run-name", metavar="NAME", help="the run's folder name (default: time stamp)")
+    f.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+    f.set_defaults(func=cmd_fit)
+
+    e = sub.add_parser(
+        "evaluate",
+        help="evaluate a model on a recording",
+        description="Print the model's rank, eq. (10) on DATA with the model's own u~_ns and, where "
+        "DATA (.npz) holds ground truth N, pi, u_ns (u_ts), NPPE (eq. 14), NPOE (eq. 15), NNCE (eq. 16).",
+        formatter_class=fmt,
+    )
+    e.add_argument("model", metavar="MODEL", help="a model written by 'fit'")
+    e.add_argument("data", metavar="DATA", help=".npz or .csv recording with the model's P and Q")
+    e.add_argument("--json", action="store_true", help="print the results as JSON")
+    e.add_argument("--urdf", metavar="FILE", help="URDF to use instead of the one named in MODEL.json")
+    e.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
+    e.set_defaults(func=cmd_evaluate)
+
+    r = sub.add_parser(
+        "reproduce",
+        help="run the paper's experiments (experiments/*.py)",
+        description="Run experiments/NAME.py of a source checkout (the paper's Tables I-II, Figs. 4-5 "
+        "and the AR10 hand). Results go to experiments/results, replacing the committed ones; "
+        f"with --quick to {QUICK_DIR}/ (under the current folder) unless --results-dir is given.",
+        epilog="--quick runs: "
+        + "; ".join(f"{n} {' '.join(a)}" for n, (_, a) in EXPERIMENTS.items())
+        + ". They take seconds (fig4) to minutes (table1, table2, ar10: parts of these scripts do not "
+        "shrink with --trials).",
+        formatter_class=fmt,
+    )
+    r.add_argument("name", choices=(*EXPERIMENTS, "all"), help="experiment to run")
+    r.add_argument(
+        "--trials", type=_pos_int, default=None, metavar="N", help="trials (default: the script's)"
+    )
+    r.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny smoke run (few trials; fig5: few RBFs), not the paper's numbers; "
+        "written outside experiments/results",
+    )
+    r.add_argument("--results-dir", metavar="DIR", help="write the results here instead")
+    r.add_argument("--device", default=None, help="only 'cpu': the scripts take no device")
+    r.set_defaults(func=cmd_reproduce)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``torch-constraints``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except CLIError as e:
+        if os.environ.get("TORCH_CONSTRAINTS_DEBUG"):
+            raise
+        print(f"{PROG}: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
