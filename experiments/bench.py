@@ -3,14 +3,23 @@
 (a) the median single Table I trial (steps 1–3, 150 points, one problem per call) and the whole
 of Table I (150 trials, batched per policy); (b) Levenberg–Marquardt against torch.optim.LBFGS on
 the same single trials; (c) one Table II trial of the planar arm (2 500 points) for both methods;
-(d) batched FK + Jacobians of the arm's URDF chain (pytorch-kinematics) at N = 1e4 and 1e5.
+(d) batched FK + Jacobians of the arm's URDF chain (pytorch-kinematics) at N = 1e4 and 1e5;
+(e) one planar-arm problem (Q = 3, rank 2, steps 1–3, library defaults) at N = 1e3 … 1e6, each
+in a fresh process for its wall time and peak RSS; (f) B = 1, 10, 150 toy problems of 150 points
+in one batched call. ``--device cuda`` runs (a), (e) and (f) on the GPU (the device is named).
 
-    python experiments/bench.py
+    python experiments/bench.py [--device cuda] [--sizes 1e3 1e4 1e5 1e6] [--skip-table2]
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import resource
 import statistics
+import subprocess
+import sys
+from pathlib import Path
 
 import torch
 from _common import Timer, machine, warm_up, write
@@ -52,29 +61,104 @@ def jacobian_times(sizes=(10_000, 100_000), repeats: int = 3) -> dict[int, float
     return out
 
 
-def single_trials(policy: str, n: int, solver: str = "lm") -> list[float]:
+def single_trials(policy: str, n: int, solver: str = "lm", device=None) -> list[float]:
     data = toy.generate(policy, 150, trials=n, seed=7)
     times = []
     for i in range(n):
         with Timer() as t:
-            tc.learn_constraints(data.X[i], data.U[i], solver=solver)
+            tc.learn_constraints(data.X[i], data.U[i], solver=solver, device=device)
+            _sync(device)
         times.append(t.seconds)
     return times
 
 
-def main() -> None:
+def _sync(device) -> None:
+    if device is not None and torch.device(device).type == "cuda":
+        torch.cuda.synchronize()
+
+
+def _rss_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB on Linux
+
+
+def scale_child(n: int, device=None) -> dict:
+    """One planar-arm problem ((x, z), 50-step trajectories, library defaults with k-means
+    centres and trajectory groups) of ``n`` points; run in its own process by :func:`scaling`."""
+    arm = PlanarArm()
+    warm_up()
+    with Timer() as tg:
+        d = arm.generate("xz", max(2, n // 50), 50, seed=0)
+    rss0 = _rss_gb()
+    with Timer() as t:
+        m = tc.learn_constraints(d.X, d.U, centres="kmeans", groups=d.traj, device=device)
+        _sync(device)
+    nppe = float(tc.nppe(d.N, m.projection(d.X).cpu(), d.pi, d.U))
+    return {
+        "n": len(d.X),
+        "gen_s": tg.seconds,
+        "learn_s": t.seconds,
+        "rank": m.rank,
+        "nppe": nppe,
+        "rss_data_gb": rss0,
+        "rss_peak_gb": _rss_gb(),
+    }
+
+
+def scaling(sizes, device=None) -> list[dict]:
+    out = []
+    for n in sizes:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--scale-child", str(int(n))]
+        if device is not None:
+            cmd += ["--device", device]
+        res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        r = json.loads(res.stdout.strip().splitlines()[-1])
+        print(
+            f"arm N={r['n']}: learn {r['learn_s']:.2f} s, peak RSS {r['rss_peak_gb']:.2f} GB, "
+            f"rank {r['rank']}",
+            flush=True,
+        )
+        out.append(r)
+    return out
+
+
+def batch_sizes(sizes=(1, 10, 150), device=None) -> dict[int, float]:
+    """Seconds of one batched call on ``B`` limit-cycle problems of 150 points."""
+    out = {}
+    for B in sizes:
+        d = toy.generate("limit_cycle", 150, trials=B, seed=11)
+        with Timer() as t:
+            tc.learn_constraints(d.X, d.U, device=device)
+            _sync(device)
+        out[B] = t.seconds
+        print(f"B={B}: {t.seconds:.2f} s", flush=True)
+    return out
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default=None, help="e.g. cuda (default: the CPU)")
+    ap.add_argument("--sizes", type=float, nargs="*", default=[1e3, 1e4, 1e5, 1e6])
+    ap.add_argument("--skip-table2", action="store_true")
+    ap.add_argument("--out", default="bench.md")
+    ap.add_argument("--scale-child", type=int, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.scale_child is not None:
+        print(json.dumps(scale_child(args.scale_child, args.device)))
+        return
+    dev = args.device
     warm_up()
     lines = []
     singles = {}
     for policy in toy.POLICIES:
-        singles[policy] = single_trials(policy, 10)
+        singles[policy] = single_trials(policy, 10, device=dev)
         print(f"single trial {policy}: median {statistics.median(singles[policy]):.3f} s")
     all_single = [t for ts in singles.values() for t in ts]
     table1 = {}
     for policy in toy.POLICIES:
         d = toy.generate(policy, 150, trials=50, seed=toy.POLICIES.index(policy))
         with Timer() as t:
-            tc.learn_constraints(d.X, d.U)
+            tc.learn_constraints(d.X, d.U, device=dev)
+            _sync(dev)
         table1[policy] = t.seconds
         print(f"Table I {policy}, 50 trials batched: {t.seconds:.2f} s")
     total = sum(table1.values())
@@ -96,28 +180,58 @@ def main() -> None:
         f"| single limit-cycle trial, solver='lbfgs' (median of 3) | {statistics.median(lbfgs):.2f} s "
         f"(LM: {statistics.median(lm):.3f} s) |"
     )
-    t2 = table2_trial()
-    print(f"Table II trial (x, z): {t2}")
-    lines.append(f"| Table II trial (x, z), step 1 (M = 100, 2 500 points) | {t2['step1']:.2f} s |")
-    lines.append(f"| Table II trial, learn a rows (Alg. 2, M = 50) | {t2['a']:.2f} s |")
-    lines.append(f"| Table II trial, learn λ rows (Alg. 1, M = 16) | {t2['λ']:.2f} s |")
-    lines.append(
-        f"| **Table II trial, learn a / learn λ (steps 1–3)** | **{t2['step1'] + t2['a']:.2f} s / "
-        f"{t2['step1'] + t2['λ']:.2f} s** |"
-    )
-    for n, sec in jacobian_times().items():
-        print(f"Jacobian N={n}: {sec:.3f} s")
-        lines.append(f"| arm FK + Jacobian (6×3, pytorch-kinematics), N = {n:.0e} | {sec * 1e3:.1f} ms |")
+    if not args.skip_table2:
+        t2 = table2_trial()
+        print(f"Table II trial (x, z): {t2}")
+        lines.append(f"| Table II trial (x, z), step 1 (M = 100, 2 500 points) | {t2['step1']:.2f} s |")
+        lines.append(f"| Table II trial, learn a rows (Alg. 2, M = 50) | {t2['a']:.2f} s |")
+        lines.append(f"| Table II trial, learn λ rows (Alg. 1, M = 16) | {t2['λ']:.2f} s |")
+        lines.append(
+            f"| **Table II trial, learn a / learn λ (steps 1–3)** | **{t2['step1'] + t2['a']:.2f} s / "
+            f"{t2['step1'] + t2['λ']:.2f} s** |"
+        )
+        for n, sec in jacobian_times().items():
+            print(f"Jacobian N={n}: {sec:.3f} s")
+            lines.append(f"| arm FK + Jacobian (6×3, pytorch-kinematics), N = {n:.0e} | {sec * 1e3:.1f} ms |")
+    bsz = batch_sizes(device=dev)
+    blines = ["| B | seconds (one call) | ms per problem |", "|---|---|---|"]
+    blines += [f"| {B} | {sec:.2f} | {1e3 * sec / B:.1f} |" for B, sec in bsz.items()]
+    sc = scaling(args.sizes, dev) if args.sizes else []
+    slines = [
+        "| N | learn (s) | peak RSS (GB) | RSS after data (GB) | rank | NPPE (train) |",
+        "|---|---|---|---|---|---|",
+    ]
+    slines += [
+        f"| {r['n']:.0e} | {r['learn_s']:.2f} | {r['rss_peak_gb']:.2f} | {r['rss_data_gb']:.2f} "
+        f"| {r['rank']} | {r['nppe']:.3g} |"
+        for r in sc
+    ]
+    by_n = {r["n"]: r["learn_s"] for r in sc}
+    ratio = f"t(1e5)/t(1e4) = {by_n[100000] / by_n[10000]:.1f}" if {10000, 100000} <= set(by_n) else ""
+    where = machine() if dev is None else f"{machine()}, device {dev} ({torch.cuda.get_device_name()})"
     text = f"""# Benchmarks
 
 Steps 1–3 (eq. 6; rows by eq. 8, the last refined by eq. 10; rank by eq. 10) with default
-options, float64, on {machine()}. Made by `python experiments/bench.py`; times exclude one
+options, float64, on {where}. Made by `python experiments/bench.py`; times exclude one
 warm-up call per process. The C peer, for comparison: ~0.15–0.19 s per trial, ~45 s for the
 150 trials, and it aborts in 29–56 % of trials.
 
 {chr(10).join(lines)}
+
+## Batched independent problems (limit cycle, 150 points each, one call)
+
+{chr(10).join(blines)}
+
+## One planar-arm problem against N
+
+Task space (x, z), trajectories of 50 steps (`PlanarArm.generate`), `tc.learn_constraints(X, U,
+centres="kmeans", groups=traj)` otherwise defaults (16 RBFs both steps; above `select_points`
+= 2 500 points model selection runs on a subsample of whole trajectories and the final fits on
+all points). Each N in a fresh process; peak RSS of that process (data included). {ratio}
+
+{chr(10).join(slines)}
 """
-    write("bench.md", text)
+    write(args.out, text)
 
 
 if __name__ == "__main__":

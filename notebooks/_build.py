@@ -827,7 +827,7 @@ WORK.mkdir(exist_ok=True)
         """
         ## The same from the command line
 
-        The package's command-line tool does these steps on files (not run here):
+        The package's command-line tool does these steps on files (not run here). In the simplest form,
 
         ```bash
         cd notebooks/runs
@@ -835,9 +835,12 @@ WORK.mkdir(exist_ok=True)
         torch-constraints evaluate model.pt test.npz
         ```
 
-        `fit` reads a recording (`.csv` or `.npz`), learns and saves the model (with tensorboard logs
-        under `--log-dir`); `evaluate` prints the rank and the errors that the file's ground truth
-        allows. See `torch-constraints --help` for all options.
+        and with this notebook's settings `fit data.csv --out model.pt --ns-basis 30 --constraint-basis 16
+        --centres kmeans --log-dir . --run-name own_data_cli`. `fit` reads a recording (`.csv` or `.npz`; a
+        `group` column / `groups` array is used for validation), learns, and saves the model (and a
+        sidecar `model.pt.json`), with a tensorboard run under `--log-dir`; Algorithm 1 takes
+        `--features jacobian --urdf FILE --link NAME`. `evaluate` prints the rank, eq. (10) on the file
+        and the errors its ground truth allows. See `torch-constraints fit --help`.
         """
     ),
 ]
@@ -852,6 +855,8 @@ NOTEBOOKS = {
 
 def make(cells) -> nbformat.NotebookNode:
     nb = new_notebook(cells=cells)
+    for i, cell in enumerate(nb.cells):  # stable ids: rebuilding changes only outputs
+        cell.id = f"cell-{i:02d}"
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3 (ipykernel)", "language": "python"}
     nb.metadata["language_info"] = {"name": "python"}
     return nb

@@ -10,7 +10,7 @@ from .api import FORMAT_VERSION, LearnedConstraints, learn_constraints, load
 from .basis import RBFBasis
 from .evaluation import evaluate
 from .io import read_recording
-from .metrics import nnce, npoe, nppe
+from .metrics import ncpe, nnce, npoe, nppe, nupe
 from .spherical import angles_to_unit, unit_to_angles
 from .trainer import Trainer
 
@@ -26,9 +26,11 @@ __all__ = [
     "learn_constraints",
     "load",
     "metrics",
+    "ncpe",
     "nnce",
     "npoe",
     "nppe",
+    "nupe",
     "objectives",
     "unit_to_angles",
 ]

@@ -15,6 +15,7 @@ from torch import Tensor
 
 from .basis import CENTRES, RBFBasis
 from .models import OBJECTIVES, ConstraintModel, NullSpaceComponent
+from .policy import POLICY_MODELS, MLPPolicy, RBFPolicy, fit_policy
 from .solvers import SOLVERS
 from .trainer import Trainer
 
@@ -162,6 +163,7 @@ class LearnedConstraints:
         self._eq10, self._ns_cost, self._user_features = eq10, ns_cost, features
         #: the tensorboard run folder of training (``log_dir=``), else ``None``
         self.run_dir: str | None = None
+        self._policy: RBFPolicy | MLPPolicy | None = None
 
     # -- shapes and ranks
     @property
@@ -250,6 +252,52 @@ class LearnedConstraints:
             )
         return self._out(self._ns(self._X(X)))
 
+    # -- the null-space policy (constraint-consistent learning)
+    def fit_policy(
+        self,
+        X: Any,
+        u_ns: Any = None,
+        *,
+        policy: str = "rbf",
+        policy_basis: int = 16,
+        centres: str = "auto",
+        ridge: float | None = None,
+        hidden: int = 32,
+        seed: int = 0,
+    ) -> LearnedConstraints:
+        """Learn ``π~(x)`` from the states ``X`` by ``min sum_n ||u~_ns,n - N~_n π~(x_n)||^2`` +
+        ridge (see :mod:`torch_constraints.policy`), with ``N~`` this model's projection and
+        ``u~_ns`` its step-1 estimate (or ``u_ns`` given). ``policy``: ``"rbf"`` (a linear
+        solve) or ``"mlp"`` (LBFGS). Returns ``self``; then :meth:`policy` predicts."""
+        _check_choice("policy", policy, POLICY_MODELS)
+        Xt = self._X(X)
+        if u_ns is None:
+            if self._ns is None:
+                raise ValueError("this model has no u_ns model: pass u_ns= to fit_policy")
+            with torch.no_grad():
+                Uns = self._ns(Xt)
+        else:
+            Uns = _as_tensor("u_ns", u_ns, self.dtype, self.device)
+            Uns = Uns if self.batched else Uns[None]
+            if Uns.shape[:2] != Xt.shape[:2] or Uns.shape[-1] != self.config["action_dim"]:
+                raise ValueError(f"u_ns must have shape (..., {Xt.shape[1]}, Q), got {tuple(Uns.shape)}")
+            _check_finite("u_ns", Uns)
+        _check_basis("policy_basis", policy_basis, Xt.shape[1])
+        with torch.no_grad():
+            Nproj = self._cm.projection(Xt)
+        self._policy = fit_policy(
+            Xt, Uns, Nproj, policy, int(policy_basis), centres, ridge, hidden, seed=int(seed)
+        )
+        self.config["policy"] = policy
+        return self
+
+    @torch.no_grad()
+    def policy(self, X: Any) -> Tensor:
+        """The learnt null-space policy ``π~(x)``, ``(N, Q)`` (or ``(B, N, Q)``)."""
+        if self._policy is None:
+            raise RuntimeError("no policy learnt: call fit_policy() or learn_constraints(policy=...)")
+        return self._out(self._policy(self._X(X)))
+
     # -- indexing
     def __getitem__(self, b: int) -> LearnedConstraints:
         if not isinstance(b, (int, np.integer)):
@@ -273,7 +321,7 @@ class LearnedConstraints:
             self._cm.row_dim,
             self._cm.features,
         )
-        return LearnedConstraints(
+        out = LearnedConstraints(
             ns,
             cm,
             False,
@@ -282,6 +330,9 @@ class LearnedConstraints:
             self._ns_cost[sl].clone(),
             self._user_features,
         )
+        out._policy = _policy_from_state(_policy_state(self._policy, sl))
+        out.run_dir = self.run_dir
+        return out
 
     # -- files
     def state(self) -> dict:
@@ -310,6 +361,7 @@ class LearnedConstraints:
             },
             "eq10": self._eq10,
             "ns_cost": self._ns_cost,
+            "policy": _policy_state(self._policy),
         }
 
     def save(self, path: str | os.PathLike) -> None:
@@ -332,10 +384,36 @@ class LearnedConstraints:
 
     def to(self, device=None, dtype: torch.dtype | None = None) -> LearnedConstraints:
         """Move the model (in place) and return it."""
-        for m in (self._ns, self._cm):
+        for m in (self._ns, self._cm, self._policy):
             if m is not None:
                 m.to(device=device, dtype=dtype)
         return self
+
+
+def _policy_state(policy, sl: slice = slice(None)) -> dict | None:
+    """The policy's tensors (problems ``sl``), or ``None``."""
+    if policy is None:
+        return None
+    if isinstance(policy, RBFPolicy):
+        b = policy.basis
+        return {
+            "kind": "rbf",
+            "centres": b.centres[sl].clone(),
+            "width": b.width[sl].clone(),
+            "weight": policy.weight.detach()[sl].clone(),
+        }
+    params = {k: v.detach()[sl].clone() for k, v in policy.w.items()}
+    return {"kind": "mlp", "params": params, "mean": policy.mean[sl].clone(), "std": policy.std[sl].clone()}
+
+
+def _policy_from_state(st: dict | None):
+    if st is None:
+        return None
+    if st["kind"] == "rbf":
+        return RBFPolicy(RBFBasis(st["centres"], st["width"]), st["weight"])
+    if st["kind"] == "mlp":
+        return MLPPolicy(dict(st["params"]), st["mean"], st["std"])
+    raise KeyError("policy kind")
 
 
 def _basis_slice(basis: RBFBasis, sl: slice) -> RBFBasis:
@@ -392,7 +470,9 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
         if state["ns"] is not None:
             n = state["ns"]
             ns = NullSpaceComponent(RBFBasis(n["centres"], n["width"]), n["weight"], n["scale"])
-        return LearnedConstraints(ns, cm, batched, config, state["eq10"], state["ns_cost"], features)
+        model = LearnedConstraints(ns, cm, batched, config, state["eq10"], state["ns_cost"], features)
+        model._policy = _policy_from_state(state.get("policy"))
+        return model
     except (KeyError, TypeError) as e:
         raise ValueError(f"{path} is an incomplete torch_constraints model file (missing {e})") from None
 
@@ -418,6 +498,8 @@ def learn_constraints(
     log_dir: str | os.PathLike | None = None,
     run_name: str | None = None,
     progress: bool = False,
+    policy: str | None = None,
+    policy_basis: int = 16,
     **trainer_options,
 ) -> LearnedConstraints:
     """Learn the task-space constraint ``A(x)`` from observations ``u = A^+ b + N pi``.
@@ -452,6 +534,9 @@ def learn_constraints(
         run_name: the run's folder name (default: time stamp, algorithm and batch size; a
             suffix keeps runs of the same name apart).
         progress: show tqdm progress bars (step 1, rank steps).
+        policy: also learn the null-space policy ``π~`` (``"rbf"`` or ``"mlp"``, see
+            :meth:`LearnedConstraints.fit_policy`) on the training states; ``None``: no.
+        policy_basis: RBFs of an ``"rbf"`` policy.
         **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options.
 
     Returns:
@@ -524,6 +609,9 @@ def learn_constraints(
             )
 
     groups = _check_groups(groups, X.shape[1])
+    if policy is not None:
+        _check_choice("policy", policy, POLICY_MODELS)
+        _check_basis("policy_basis", policy_basis, N)
 
     writer = run_dir = None
     if log_dir is not None:
@@ -547,7 +635,7 @@ def learn_constraints(
         writer=writer,
         **trainer_options,
     )
-    ns, cm, _, info = trainer.fit(X, U, phi, U_ns)
+    ns, cm, U_ns_fit, info = trainer.fit(X, U, phi, U_ns)
     config = {
         "ns_basis": info.ns_basis,
         "constraint_basis": info.constraint_basis,
@@ -561,6 +649,15 @@ def learn_constraints(
         "action_dim": Q,
     }
     model = LearnedConstraints(ns, cm, batched, config, info.eq10, info.ns_cost, features)
+    if policy is not None:
+        model.fit_policy(
+            X if batched else X[0],
+            U_ns_fit if batched else U_ns_fit[0],
+            policy=policy,
+            policy_basis=policy_basis,
+            centres=centres,
+            seed=int(seed),
+        )
     if writer is not None:
         from .monitor import log_training
 

@@ -9,7 +9,7 @@ from typing import Any
 import torch
 
 from .api import LearnedConstraints, _as_tensor
-from .metrics import nnce, npoe, nppe
+from .metrics import ncpe, nnce, npoe, nppe, nupe
 
 __all__ = ["evaluate"]
 
@@ -31,8 +31,9 @@ def evaluate(
 
     ``NPPE`` (eq. 14) needs the true projection ``N (.., N, Q, Q)`` and policy ``pi``;
     ``NPOE`` (eq. 15) the true ``u_ns`` (``u_ts`` defaults to ``U - u_ns``); ``NNCE`` (eq. 16)
-    the true ``u_ns`` and a model with a step-1 estimate. Shapes follow the model (batched or
-    not); values are tensors (per problem when batched).
+    the true ``u_ns`` and a model with a step-1 estimate; ``NUPE``/``NCPE`` (see
+    :mod:`torch_constraints.metrics`) ``N`` and ``pi`` and a model with a learnt policy.
+    Shapes follow the model (batched or not); values are tensors (per problem when batched).
 
     ``log_dir``: a folder, or ``True`` for the run the model was trained in (``model.run_dir``):
     the values are written there as ``eval/<name>`` scalars at ``step``.
@@ -68,6 +69,10 @@ def evaluate(
     N_learnt = model._cm.projection(Xt)
     if Nt is not None:
         out["NPPE"] = sq(nppe(Nt, N_learnt, pit, Ut))
+    if pit is not None and model._policy is not None:
+        pi_l = model._policy(Xt)
+        out["NUPE"] = sq(nupe(pit, pi_l))
+        out["NCPE"] = sq(ncpe(Nt, pit, pi_l))
     if unst is not None:
         out["NPOE"] = sq(npoe(N_learnt, unst, Ut - unst if utst is None else utst, Ut))
         if model._ns is not None:

@@ -1,4 +1,5 @@
-"""Error measures of §III-E: NPPE (eq. 14), NPOE (eq. 15), NNCE (eq. 16).
+"""Error measures of §III-E: NPPE (eq. 14), NPOE (eq. 15), NNCE (eq. 16); and, for a learnt
+null-space policy, NUPE and NCPE (Howard et al. 2009).
 
 All are normalised by ``N sigma_u^2`` where ``sigma_u^2`` is the *total* variance of the observed
 actions ``U`` on the evaluated set: ``mean_n ||u_n - mean(u)||^2`` (the sum over dimensions of
@@ -11,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["total_variance", "nppe", "npoe", "nnce"]
+__all__ = ["total_variance", "nppe", "npoe", "nnce", "nupe", "ncpe"]
 
 
 def _mv(M: Tensor, v: Tensor) -> Tensor:
@@ -39,3 +40,17 @@ def npoe(N_learnt: Tensor, U_ns: Tensor, U_ts: Tensor, U: Tensor) -> Tensor:
 def nnce(U_ns_true: Tensor, U_ns_learnt: Tensor, U: Tensor) -> Tensor:
     """Eq. (16): ``1/(N sigma_u^2) sum_n ||u_ns_n - u~_ns_n||^2``."""
     return (U_ns_true - U_ns_learnt).square().sum(-1).mean(-1) / total_variance(U)
+
+
+def nupe(pi: Tensor, pi_learnt: Tensor) -> Tensor:
+    """Normalised unconstrained policy error: ``1/(N sigma_pi^2) sum_n ||pi_n - pi~_n||^2``, with
+    ``sigma_pi^2`` the total variance of the *true* policy on the evaluated set (as in the
+    constraint-consistent learning literature; eq. 14-16 use that of ``U``). It includes the
+    part of ``pi`` that no constraint of the data reveals."""
+    return (pi - pi_learnt).square().sum(-1).mean(-1) / total_variance(pi)
+
+
+def ncpe(N_true: Tensor, pi: Tensor, pi_learnt: Tensor) -> Tensor:
+    """Normalised constrained policy error: ``1/(N sigma_pi^2) sum_n ||N_n (pi_n - pi~_n)||^2``
+    with the *true* projection ``N``: the error that shows in constrained motion."""
+    return _mv(N_true, pi - pi_learnt).square().sum(-1).mean(-1) / total_variance(pi)

@@ -84,17 +84,21 @@ def log_training(writer, info, model, X: torch.Tensor, U: torch.Tensor) -> None:
     writer.flush()
 
 
+def _figure(size):
+    """A matplotlib figure without pyplot: switching backends (``matplotlib.use``) inside a
+    notebook would stop its inline plots."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size)
+    return fig, fig.add_subplot()
+
+
 def rank_figure(eq10: torch.Tensor, rank: int):
     """Eq. (10) against the number of rows, the kept rank marked (§III-C)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
     e = eq10.detach().double().cpu()
     s = torch.arange(len(e))
     ok = torch.isfinite(e)
-    fig, ax = plt.subplots(figsize=(4, 3))
+    fig, ax = _figure((4, 3))
     ax.semilogy(s[ok], e[ok].clamp_min(1e-300), "o-", color="tab:blue")
     ax.semilogy(
         [rank], [max(float(e[rank]), 1e-300)], "s", ms=12, mfc="none", color="tab:red", label="kept rank"
@@ -115,14 +119,9 @@ def field_figure(model, X, U, u_ns_true=None, N_true=None, max_points: int = 400
     """2-D states and actions: observed ``u`` (grey), learnt ``ũ_ns`` (red; true in black when
     given) and the first constraint row of ``Ã`` as a short segment (learnt red, true black,
     the true one from the top eigenvector of ``I - N``)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
     X = torch.as_tensor(X, dtype=model.dtype, device=model.device)[:max_points]
     U = torch.as_tensor(U, dtype=model.dtype)[:max_points].cpu()
-    fig, ax = plt.subplots(figsize=(5, 5))
+    fig, ax = _figure((5, 5))
     x = X.cpu()
     kw = dict(angles="xy", scale_units="xy", width=0.003)
     span = float((x.max(0).values - x.min(0).values).max()) or 1.0
