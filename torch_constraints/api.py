@@ -50,8 +50,8 @@ def _as_tensor(name: str, value: Any, dtype: torch.dtype, device) -> Tensor:
                 value = value.astype(np.float64)
         if not value.dtype.isnative:  # big-endian data: torch reads native byte order only
             value = value.astype(value.dtype.newbyteorder("="))
-        if not (value.flags.c_contiguous and value.flags.writeable):  # torch wants both
-            value = value.copy(order="C")
+        if not (value.flags.c_contiguous and value.flags.writeable) or min(value.strides, default=0) < 0:
+            value = value.copy(order="C")  # torch wants writeable arrays, no negative strides
         value = torch.from_numpy(np.asarray(value))
     elif not isinstance(value, Tensor):
         raise TypeError(f"{name} must be a torch.Tensor or numpy.ndarray, got {type(value).__name__}")
@@ -500,6 +500,7 @@ def learn_constraints(
     progress: bool = False,
     policy: str | None = None,
     policy_basis: int = 16,
+    state_dependent: bool = True,
     **trainer_options,
 ) -> LearnedConstraints:
     """Learn the task-space constraint ``A(x)`` from observations ``u = A^+ b + N pi``.
@@ -537,6 +538,9 @@ def learn_constraints(
         policy: also learn the null-space policy ``π~`` (``"rbf"`` or ``"mlp"``, see
             :meth:`LearnedConstraints.fit_policy`) on the training states; ``None``: no.
         policy_basis: RBFs of an ``"rbf"`` policy.
+        state_dependent: ``False`` learns a state-independent constraint (the same as
+            ``constraint_basis=1``): Alg. 2 rows in closed form (eq. 10 is then a trace: the
+            eigenvectors of ``sum u_ns u_ns^T - u_ts u_ts^T``), Alg. 1 a constant selection.
         **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options.
 
     Returns:
@@ -609,6 +613,10 @@ def learn_constraints(
             )
 
     groups = _check_groups(groups, X.shape[1])
+    if not isinstance(state_dependent, bool):
+        raise TypeError(f"state_dependent must be a bool, got {type(state_dependent).__name__}")
+    if not state_dependent:
+        constraint_basis = 1
     if policy is not None:
         _check_choice("policy", policy, POLICY_MODELS)
         _check_basis("policy_basis", policy_basis, N)

@@ -648,6 +648,35 @@ class Trainer:
             e_best = torch.where(better, cand["val"], e_best)
         return choice
 
+    def _constant_closed_form(self, Uns, Uts, S_max):
+        """State-independent rows of Alg. 2 in closed form (``constraint_basis=1``).
+
+        For a constant projector ``P = A^+ A`` eq. (10) is ``tr(P D) + tr(C_ts)`` with
+        ``D = sum_n u_ns u_ns^T - u_ts u_ts^T``, so the best rank-``S`` row space is spanned by the
+        ``S`` eigenvectors of ``D`` with the smallest eigenvalues, and eq. (10) after ``S`` rows
+        is ``tr(C_ts) + lambda_1 + ... + lambda_S``: the greedy row-by-row search of Alg. 2 with
+        the last row refined by eq. (10) reaches the same optimum (the eigenvectors nest), one
+        eigendecomposition instead of restarted LM solves. The rank rule is :meth:`_grow`'s.
+        """
+        B, N, Q = Uns.shape
+        C_ns = Uns.transpose(1, 2) @ Uns
+        C_ts = Uts.transpose(1, 2) @ Uts
+        vals, vecs = torch.linalg.eigh(C_ns - C_ts)  # ascending
+        energy = (Uns + Uts).square().sum((-1, -2))
+        E = [C_ts.diagonal(dim1=-2, dim2=-1).sum(-1)]
+        growing = torch.ones(B, dtype=torch.bool, device=Uns.device)
+        weights, active = [], []
+        for s in range(S_max):
+            E_s = E[-1] + vals[:, s]
+            drop = E[-1] - E_s
+            keep = growing & (drop > self.rank_rel_tol * E[-1]) & (drop > self.rank_abs_tol * energy)
+            growing = keep
+            weights.append(unit_to_angles(vecs[..., s])[:, None, :])  # v_s is orthogonal to v_<s
+            active.append(keep)
+            E.append(E_s.clamp_min(0))
+        act = torch.stack(active, 1) if weights else torch.zeros(B, 0, dtype=torch.bool, device=Uns.device)
+        return {"weights": weights, "active": act, "E": torch.stack(E, 1)}
+
     def _polish_rows(self, weights, active, rbf_row, beta_c, Uns, Uts, Phi, R):
         """Refit the kept rows, in order, on all points from their subsample fits (see
         :meth:`_selection_points`): each by the objective it was fitted with (the last kept
@@ -765,7 +794,10 @@ class Trainer:
             choice = torch.full((B,), kinds.index(self.row_model), device=U.device)
         self._trace = [] if self.writer is not None else None
         try:
-            if sub is None:
+            if M_c == 1 and Phi is None and self.objective in ("eq8", "eq10"):
+                seqs = {0: self._constant_closed_form(Uns, Uts, S_max)}
+                sub = None  # exact on all points: nothing to polish
+            elif sub is None:
                 seqs = {
                     k: self._grow(beta_c, Uns, Uts, Phi, R, S_max, kinds[k]) for k in choice.unique().tolist()
                 }
