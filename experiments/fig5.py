@@ -35,6 +35,8 @@ SEED = 0
 N_TRAJ, N_STEPS_TRAIN = 50, 50
 REACH = 2.5  # l1 + l2 + l3 of urdf/planar_3link.urdf
 CRITERION = 0.02 * REACH  # "within 2 % of the reach"
+CRITERION_PI = 0.03 * REACH  # learnt pi too: "within 3 % of the reach" of the true-everything rollout
+POLICY_BASIS = 16  # RBFs of the learnt null-space policy (k-means centres)
 NAN = math.nan
 #: Left panel: the paper's r* = (1, 0) for (x, z); for the psi task spaces the target of
 #: training trajectory 0 (see TRAIN_NOTE). Right panel: the new target r' — the paper's
@@ -92,11 +94,13 @@ def learn(arm: PlanarArm, selection: str, method: str, train, cache: Path | None
     return model, t.seconds, False
 
 
-def learnt_policy(arm: PlanarArm, model, method: str, target: torch.Tensor):
+def learnt_policy(arm: PlanarArm, model, method: str, target: torch.Tensor, null_policy=None):
+    """The learnt law; ``null_policy`` defaults to the true pi (the paper's replay)."""
+    pi = arm.null_space_policy if null_policy is None else null_policy
     if method == "learn λ":  # form (a): b' = Lam~ K (r' - r), u = A~^+ b' + N~ pi
-        return control.selection_policy(model, arm.task, target, arm.gain, arm.null_space_policy)
+        return control.selection_policy(model, arm.task, target, arm.gain, pi)
     # form (b): u = (I - N~) J^+ K (r' - r) + N~ pi
-    return control.projected_policy(model, arm.task, target, arm.gain, arm.null_space_policy)
+    return control.projected_policy(model, arm.task, target, arm.gain, pi)
 
 
 def true_policy(arm: PlanarArm, selection: str, target: torch.Tensor):
@@ -143,7 +147,7 @@ def main(argv=None) -> None:
     chain = KinematicChain(DEFAULT_URDF, ["link1", "link2", "link3", "end_effector"])
     warm_up()
 
-    rows, notes, learn_rows, checks, ranks = [], [], [], [], []
+    rows, notes, learn_rows, checks, ranks, pi_rows, pi_checks = [], [], [], [], [], [], []
     fig, axes = plt.subplots(3, 4, figsize=(16, 12))
     with Timer() as total:
         for i, sel in enumerate(SELECTIONS):
@@ -181,6 +185,22 @@ def main(argv=None) -> None:
                     f"{secs:.1f} | {g(errs['NPPE'].mean() * 100)} | "
                     f"{g(errs['NPOE'].mean() * 100)} | {g(errs['NNCE'].mean() * 100)} |"
                 )
+                # Whole behaviour from data: the null-space policy learnt too (u~_ns, N~ -> pi~).
+                model.fit_policy(train.X, policy="rbf", policy_basis=POLICY_BASIS, centres="kmeans")
+                ev = tc.evaluate(model, test.X, test.U, N=test.N, pi=test.pi)
+                traj_pi = control.rollout(
+                    start, learnt_policy(arm, model, method, targets, model.policy), args.steps, arm.dt
+                )
+                d_pi = distances(pts_true[..., -1, :], joint_points(chain, traj_pi)[..., -1, :])
+                for j, which in enumerate(("training r*", "new r′")):
+                    ok = "✓" if d_pi["final"][j] <= CRITERION_PI else "✗"
+                    pi_checks.append((sel, method, which, float(d_pi["final"][j])))
+                    pi_rows.append(
+                        f"| {LABEL[sel]} | {method} | {which} | {d_pi['final'][j]:.4f} {ok} | "
+                        f"{d_pi['mean'][j]:.4f} | {d_pi['max'][j]:.4f} | {g(ev['NCPE'] * 100)} | "
+                        f"{g(ev['NUPE'] * 100)} |"
+                    )
+                    print(f"  learnt pi, {which}: EE distance final {d_pi['final'][j]:.4f}", flush=True)
                 forms = [("a" if method == "learn λ" else "b", learnt_policy(arm, model, method, targets))]
                 if method == "learn λ":  # form (b) also serves Algorithm 1 models: reported too
                     forms.append(
@@ -231,7 +251,34 @@ def main(argv=None) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     fig.savefig(RESULTS / "fig5.png", dpi=110)
     print(f"wrote {RESULTS / 'fig5.png'} ({total.seconds:.1f} s)")
-    write("fig5.md", report(args, rows, notes, learn_rows, total.seconds, summary(checks, ranks)))
+    pi_bad = [f"{LABEL[c[0]]} {c[1]} {c[2]} ({c[3]:.3f})" for c in pi_checks if c[3] > CRITERION_PI]
+    pi_summary = (
+        f"* learnt π̃ as well: {len(pi_checks) - len(pi_bad)}/{len(pi_checks)} rollouts end within "
+        f"{CRITERION_PI:.3f} (3 % of the reach) of the true-everything rollout"
+        + (f"; outside: {', '.join(pi_bad)}" if pi_bad else "")
+    )
+    print(pi_summary)
+    text = report(args, rows, notes, learn_rows, total.seconds, summary(checks, ranks) + "\n" + pi_summary)
+    write("fig5.md", text + policy_section(pi_rows))
+
+
+def policy_section(pi_rows) -> str:
+    return f"""
+## Whole behaviour from data: learnt Ã, Ñ *and* π̃
+
+The rollouts above reuse the true null-space policy π = −q, as the paper does. Here π̃ is learnt
+too, from the same training data, by `model.fit_policy(X, policy="rbf", policy_basis={POLICY_BASIS},
+centres="kmeans")` — `min Σ‖ũ_ns − Ñ π̃‖²` + ridge, through the learnt Ñ and ũ_ns — and the
+rollout `u = Ã⁺b′ + Ñπ̃` (form (a), learn λ) or `(I − Ñ)J⁺K(r′ − r) + Ñπ̃` (form (b), learn a)
+uses nothing but what was learnt. Distances: end effector, to the *true-everything* rollout;
+✓ when the final distance is within 3 % of the reach ({CRITERION_PI:.3f}). NCPE/NUPE (×10⁻², test set;
+`tc.ncpe`, `tc.nupe`, normalised by the variance of π): NUPE includes the part of π along the
+constraint that no data reveal.
+
+| task space | method | task policy | final | mean | max | NCPE | NUPE |
+|---|---|---|---|---|---|---|---|
+{chr(10).join(pi_rows)}
+"""
 
 
 def fmt_target(t: torch.Tensor, idx: list[int]) -> str:
