@@ -110,6 +110,12 @@ CONST_HEAD = (
 )
 
 
+AR10_HEAD = (
+    "| button | thumb gap median (mm) | thumb gap max (mm) | within 2 mm | thumb tip to button, median (mm) "
+    "| middle tip gap median (mm) | middle gap max (mm) |\n|---|---|---|---|---|---|---|"
+)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=50)
@@ -155,8 +161,7 @@ As `experiments/ar10.py` (step 1 with 5 seeds, largest-energy exact fit; rows by
 the true-everything rollout at the end; criterion 2 mm. The middle finger (free: in the null
 space) moves by π̃ alone, so its tip's gap shows the policy's error. {ar_info}.
 
-| button | thumb gap median (mm) | thumb gap max (mm) | within 2 mm | thumb tip to button, median (mm) | middle tip gap median (mm) | middle gap max (mm) |
-|---|---|---|---|---|---|---|
+{AR10_HEAD}
 {chr(10).join(ar_rows)}
 """
     write(args.out, text)
