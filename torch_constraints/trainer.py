@@ -236,6 +236,7 @@ class Trainer:
         self.writer = writer
         self._trace: list | None = None  # (tag, history) of row solves, while logging
         self._label, self._grow_kind = "rows", ""
+        self._bars = False  # iteration bars on (the final fits)
 
     def _selection_points(self, N: int, device) -> Tensor | None:
         """Indices of the points that model selection uses (``None``: all of them).
@@ -298,7 +299,9 @@ class Trainer:
         perturbed = W_ls[:, None] + 0.5 * spread * noise
         return W_ls, torch.cat([perturbed, Wt[:, 1:]], dim=1)
 
-    def _ns_solve(self, beta: Tensor, Un: Tensor, W0: Tensor, weight: Tensor | None, max_iter=None):
+    def _ns_solve(
+        self, beta: Tensor, Un: Tensor, W0: Tensor, weight: Tensor | None, max_iter=None, bar: bool = False
+    ):
         """Eq. (6) by the chosen solver for ``B`` problems from ``W0 (B, M, Q)``.
 
         The solve runs in whitened features ``beta T`` (``T = V S^-1`` from the SVD of the
@@ -307,12 +310,15 @@ class Trainer:
         """
         T, Tinv = _whitening(beta, weight)
         prob = BasisLeastSquares(beta @ T, NullSpaceResidual(Un), Un.shape[-1], weight)
-        W, info = solve(prob, Tinv @ W0, self.solver, **self._solve_kw(max_iter, "step 1 (eq. 6)"))
+        desc = "step 1 (eq. 6)" if bar else None
+        W, info = solve(prob, Tinv @ W0, self.solver, **self._solve_kw(max_iter, desc))
         return T @ W, info
 
-    def _solve_kw(self, max_iter, desc: str) -> dict:
+    def _solve_kw(self, max_iter, desc: str | None) -> dict:
+        """Solver options; an iteration bar (``progress``) only for the final fits, not for
+        the many model-selection solves."""
         kw = {"max_iter": max_iter or self.max_iter}
-        if self.progress and self.solver == "lm":
+        if desc and self.progress and self.solver == "lm":
             kw["progress"] = desc
         return kw
 
@@ -383,7 +389,9 @@ class Trainer:
         if not polish:
             return basis, W_best, score[ar, best], None, score[ar, best]
         # from a subsample fit, the polish starts close: polish_iter bounds it
-        W_fin, info = self._ns_solve(basis(Xa), Ua, W_best, None, None if sub is None else self.polish_iter)
+        W_fin, info = self._ns_solve(
+            basis(Xa), Ua, W_best, None, None if sub is None else self.polish_iter, bar=True
+        )
         return basis, W_fin, info.cost, info, score[ar, best]
 
     def _ns_auto_size(self, X: Tensor, Un: Tensor) -> int:
@@ -438,7 +446,8 @@ class Trainer:
         rep = lambda t: None if t is None else t.repeat_interleave(C, dim=0)  # noqa: E731
         res = RowResidual(rep(prev), rep(Uns), rep(Uts), rep(Phi), self.objective)
         prob = BasisLeastSquares(rep(beta), res, W0.shape[-1], rep(weight), ridge)
-        W, info = solve(prob, W0, self.solver, **self._solve_kw(max_iter, self._label))
+        desc = self._label if self._trace is not None or self._bars else None
+        W, info = solve(prob, W0, self.solver, **self._solve_kw(max_iter, desc))
         if self._trace is not None:
             kind = "constant" if beta.shape[-1] == 1 else "rbf"
             self._trace.append((f"{self._label}/{kind}", torch.stack(info.history).view(-1, B, C)))
@@ -793,6 +802,7 @@ class Trainer:
         else:
             choice = torch.full((B,), kinds.index(self.row_model), device=U.device)
         self._trace = [] if self.writer is not None else None
+        self._bars = True
         try:
             if M_c == 1 and Phi is None and self.objective in ("eq8", "eq10"):
                 seqs = {0: self._constant_closed_form(Uns, Uts, S_max)}
@@ -817,7 +827,7 @@ class Trainer:
                 seq["E"] = self._eq10_per_rank(weights, beta_c, Uns, Uts, Phi)
             log.extend(self._trace or [])
         finally:
-            self._trace = None
+            self._trace, self._bars = None, False
         eq10 = torch.full((B, S_max + 1), math.nan, dtype=U.dtype, device=U.device)
         eq10[:, : seq["E"].shape[1]] = seq["E"]
         # Drop trailing rows no problem kept.
