@@ -162,6 +162,11 @@ def main(argv=None) -> None:
         table1[policy] = t.seconds
         print(f"Table I {policy}, 50 trials batched: {t.seconds:.2f} s")
     total = sum(table1.values())
+    ds = [toy.generate(p, 150, trials=50, seed=toy.POLICIES.index(p)) for p in toy.POLICIES]
+    with Timer() as t_one:  # the three policies' 150 trials as one batch of independent problems
+        tc.learn_constraints(torch.cat([d.X for d in ds]), torch.cat([d.U for d in ds]), device=dev)
+        _sync(dev)
+    print(f"Table I, 150 trials in one call: {t_one.seconds:.2f} s")
     lbfgs = single_trials("limit_cycle", 3, solver="lbfgs")
     lm = singles["limit_cycle"]
     lines.append("| measurement | value |")
@@ -175,7 +180,8 @@ def main(argv=None) -> None:
     )
     for policy in toy.POLICIES:
         lines.append(f"| Table I, {policy}: 50 trials in one batched call | {table1[policy]:.2f} s |")
-    lines.append(f"| **Table I, all 150 trials** | **{total:.2f} s** |")
+    lines.append(f"| **Table I, all 150 trials** (three calls) | **{total:.2f} s** |")
+    lines.append(f"| **Table I, all 150 trials in one batched call** | **{t_one.seconds:.2f} s** |")
     lines.append(
         f"| single limit-cycle trial, solver='lbfgs' (median of 3) | {statistics.median(lbfgs):.2f} s "
         f"(LM: {statistics.median(lm):.3f} s) |"
