@@ -219,6 +219,32 @@ NB01 = [
         """
     ),
     md(
+        r"""
+        ## A constant constraint in closed form
+
+        The toy's constraint does not depend on the state. `state_dependent=False` (the same as
+        `constraint_basis=1`) learns constant rows, and then Algorithm 2 needs no iterations: eq. (10)
+        becomes a trace, and the rank-$S$ row space that minimises it is spanned by the $S$ bottom
+        eigenvectors of $\sum_n (\tilde u_{ns,n}\tilde u_{ns,n}^\top - \tilde u_{ts,n}\tilde u_{ts,n}^\top)$
+        with $\tilde u_{ts} = u - \tilde u_{ns}$: one eigendecomposition per problem. Below, both row
+        learners on the same step-1 $\tilde u_{ns}$ of the 50 trials (`null_space_component=`, so only
+        the rows and the rank are timed). The default search settles on constant rows here as well, so
+        the two agree; the closed form skips the iterations:
+        """
+    ),
+    code(
+        """
+        U_ns = models.null_space_component(batch.X)  # step 1 of the 50 trials, (50, 150, 2)
+        for name, kw in (("default row search", {}), ("state_dependent=False", {"state_dependent": False})):
+            t0 = time.perf_counter()
+            m = tc.learn_constraints(batch.X, batch.U, null_space_component=U_ns, **kw)
+            secs = time.perf_counter() - t0
+            v = tc.evaluate(m, batch_test.X, batch_test.U, N=batch_test.N, pi=batch_test.pi)["NPPE"] * 100
+            print(f"{name:22s} rows in {secs:.3f} s, rank 1: {(m.ranks == 1).double().mean():.0%}, "
+                  f"NPPE ×10⁻² {v.mean():.2e} ± {v.std():.2e} ({v.median():.2e})")
+        """
+    ),
+    md(
         """
         ## Save and load
 
@@ -470,6 +496,75 @@ from torch_constraints.systems.planar_arm import PlanarArm, selection_rows
         """
     ),
     md(
+        r"""
+        ## Whole behaviour from data: learn π̃ too
+
+        The rollouts above reuse the *true* null-space policy $\pi = -q$, as the paper does. With the
+        learnt $\tilde N$ and step 1's $\tilde u_{ns}$, $\pi$ can be learnt from the same recording
+        (constraint-consistent learning, Howard et al. 2009): `model.fit_policy(X)` fits
+        $\tilde\pi(x) = W_\pi^\top\beta(x)$ (16 k-means RBFs) by
+
+        $$\min_{W_\pi}\ \sum_n \lVert \tilde u_{ns,n} - \tilde N_n\,\tilde\pi(x_n)\rVert^2 + \text{ridge},$$
+
+        one linear solve. The data show $\pi$ only through $N$: its part along the constraint (in the
+        row space of $A$) is never observed, and the ridge keeps it small. Hence two errors
+        (`tc.evaluate` with `N=`, `pi=`; ×10⁻², normalised by the variance of the true $\pi$):
+        **NCPE** $=\lVert N(\pi - \tilde\pi)\rVert^2$, the error that shows in constrained motion, and
+        **NUPE** $=\lVert \pi - \tilde\pi\rVert^2$, which includes the unobservable part and so stays large
+        (here $\pi = -q$ varies little about a large mean, so even $\tilde\pi = N\pi$, exact in the null
+        space and zero along the constraint, has a NUPE far above 1; it is printed for reference).
+        The learn λ model has no step-1 model of its own: it gets learn a's $\tilde u_{ns}$. Then the
+        rollouts use nothing but what was learnt: $\tilde A$ (or $\tilde N$) *and* $\tilde\pi$
+        (`model.policy`, a callable $x \mapsto \tilde\pi$, in place of `arm.null_space_policy`).
+        """
+    ),
+    code(
+        """
+        u_ns = model_a.null_space_component(train.X)
+        t0 = time.perf_counter()
+        model_a.fit_policy(train.X, policy="rbf", policy_basis=16, centres="kmeans")
+        model_l.fit_policy(train.X, u_ns, policy="rbf", policy_basis=16, centres="kmeans")
+        print(f"two policies fitted in {time.perf_counter() - t0:.2f} s")
+        for name, m in (("learn a", model_a), ("learn λ", model_l)):
+            e = tc.evaluate(m, test.X, test.U, N=test.N, pi=test.pi)
+            print(f"{name}: NCPE {100 * float(e['NCPE']):.3g}, NUPE {100 * float(e['NUPE']):.3g}  (×10⁻²)")
+        pi_ns = (test.N @ test.pi.unsqueeze(-1)).squeeze(-1)  # Nπ: exact in the null space, 0 along A
+        print(f"for reference, π̃ = Nπ: NCPE 0, NUPE {100 * float(tc.nupe(test.pi, pi_ns)):.3g}  (×10⁻²)")
+
+        policies_pi = {  # the same laws as above, with π̃ in place of the true π
+            "learn a": control.projected_policy(model_a, arm.task, targets, arm.gain, model_a.policy),
+            "learn λ": control.selection_policy(model_l, arm.task, targets, arm.gain, model_l.policy),
+        }
+        pts_pi = {k: joints_xz(control.rollout(start, p, 50, arm.dt)) for k, p in policies_pi.items()}
+        print("final end-effector distance to the true-everything rollout, learnt π̃ (with the true π):")
+        for k, P in pts_pi.items():
+            d = (P[:, -1, -1] - pts["true"][:, -1, -1]).norm(dim=-1)
+            d0 = (pts[k][:, -1, -1] - pts["true"][:, -1, -1]).norm(dim=-1)
+            for j, which in enumerate(("r* = (1, 0)", "r′ = (-1, 2)")):
+                print(f"  {k} + π̃, {which}: {d[j]:.4f}  ({d0[j]:.4f})")
+        """
+    ),
+    code(
+        """
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+        p0 = pts["true"][1, 0]
+        for ax, k in zip(axes, policies_pi):
+            ax.plot(p0[:, 0], p0[:, 1], "-o", color="0.7", lw=4, ms=4, label="start")
+            curves = (("true A, N, π (final)", pts["true"], "k", "-"),
+                      (f"{k}, true π", pts[k], "tab:blue", ":"),
+                      (f"{k} + π̃ (all learnt)", pts_pi[k], "tab:red", "--"))
+            for lab, P, c, ls in curves:
+                ax.plot(P[1, :, -1, 0], P[1, :, -1, 1], ls, color=c, lw=1.5)
+                ax.plot(P[1, -1, :, 0], P[1, -1, :, 1], ls, marker="o", color=c, lw=2, ms=3, label=lab)
+            ax.plot(targets[1, 0], targets[1, 1], "*", color="tab:green", ms=14, label="target r′")
+            ax.set(aspect="equal", xlim=(-2.1, 2.1), ylim=(-1.3, 2.6), xlabel="x", ylabel="z",
+                   title=f"unseen target r′ = (−1, 2): {k} + π̃")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc="lower left")
+        fig.tight_layout()
+        """
+    ),
+    md(
         """
         Next: [03_ar10_hand](03_ar10_hand.ipynb) — a hand whose constraint has fewer independent rows
         than it seems.
@@ -648,6 +743,85 @@ from torch_constraints.systems.ar10 import DEFAULT_URDF, JOINTS, AR10Hand
         """
         Grey: the start posture of rollout 0; black / red dashed: the thumb and middle finger at the
         end under the true / learnt constraint (they coincide), and the thumb-tip paths of 8 rollouts.
+        """
+    ),
+    md(
+        r"""
+        ## Whole behaviour from data: learn π̃ too
+
+        The rollouts above reuse the *true* null-space policy $\pi = -(q - q^*)$. It can be learnt from
+        the same recording (constraint-consistent learning, Howard et al. 2009): `model.fit_policy(X)`
+        fits $\tilde\pi(x) = W_\pi^\top\beta(x)$ (16 k-means RBFs) to step 1's $\tilde u_{ns}$ through the
+        learnt projection,
+
+        $$\min_{W_\pi}\ \sum_n \lVert \tilde u_{ns,n} - \tilde N_n\,\tilde\pi(x_n)\rVert^2 + \text{ridge},$$
+
+        one linear solve. The data show $\pi$ only through $N = \mathrm{diag}(0, 0, 1, 1)$: its thumb
+        part (along the constraint) is never observed, and the ridge keeps $\tilde\pi$ small there.
+        **NCPE** $=\lVert N(\pi - \tilde\pi)\rVert^2$ is the error that shows in constrained motion;
+        **NUPE** $=\lVert \pi - \tilde\pi\rVert^2$ includes the unobservable thumb part, so it stays large
+        (both normalised by the variance of the true $\pi$; the NUPE of $\tilde\pi = N\pi$, exact in the
+        null space and zero along the constraint, is printed for reference). Replaying the ▲ press
+        with $\tilde\pi$ (`model.policy`) in place of `hand.null_space_policy` uses nothing but what was
+        learnt; the middle finger, free in the null space, moves by $\tilde\pi$ alone.
+        """
+    ),
+    code(
+        """
+        t0 = time.perf_counter()
+        model.fit_policy(train.X, policy="rbf", policy_basis=16, centres="kmeans")
+        e = tc.evaluate(model, test.X, test.U, N=test.N, pi=test.pi)
+        print(f"π̃ fitted in {time.perf_counter() - t0:.2f} s;  NCPE {100 * float(e['NCPE']):.3g}, "
+              f"NUPE {100 * float(e['NUPE']):.3g}  (×10⁻²)")
+        pi_ns = (test.N @ test.pi.unsqueeze(-1)).squeeze(-1)  # Nπ: exact in the null space, 0 along A
+        print(f"for reference, π̃ = Nπ: NCPE 0, NUPE {100 * float(tc.nupe(test.pi, pi_ns)):.3g}  (×10⁻²)")
+
+        pol = control.projected_policy(model, hand.task, target, 2.0, model.policy)
+        roll["learnt + π̃"] = control.rollout(q0, pol, 100, hand.dt)
+        tips["learnt + π̃"] = hand.chain.position(roll["learnt + π̃"].reshape(-1, 4)).reshape(len(q0), -1, 6)
+        def end_gap(k, sl):  # (40,) distances at the end, mm
+            return (tips[k][:, -1, sl] - tips["true"][:, -1, sl]).norm(dim=-1) * 1e3
+
+        print("distance to the true-everything rollout at the end (mm), learnt π̃ (with the true π):")
+        for part, sl in (("thumb tip", slice(0, 3)), ("middle tip", slice(3, 6))):
+            d, d0 = end_gap("learnt + π̃", sl), end_gap("learnt", sl)
+            print(f"  {part:10s} median {d.median():.2e} ({d0.median():.2e}), "
+                  f"max {d.max():.2e} ({d0.max():.2e})")
+        """
+    ),
+    code(
+        """
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), gridspec_kw={"width_ratios": [1, 1.6]})
+        face = ((r.x[0], r.z[0]), r.x[1] - r.x[0], r.z[1] - r.z[0])  # the remote, face and side view
+        side = ((r.z[0], r.face_y), r.z[1] - r.z[0], r.thickness)
+        for ax, view, (a, b) in ((axes[0], "face", (0, 2)), (axes[1], "side", (2, 1))):
+            (x0, y0), w, h = face if view == "face" else side
+            ax.add_patch(Rectangle((x0 * 1e3, y0 * 1e3), w * 1e3, h * 1e3, fc="0.93", ec="0.5"))
+            for name, c in r.buttons.items():
+                color = "tab:orange" if name == "up" else "tab:blue"
+                ax.plot(c[a] * 1e3, c[b] * 1e3, "s", ms=8, mec="k", color=color, zorder=5)
+            hand_lines(ax, roll["true"][0, 0], [a, b], "0.6")
+            hand_lines(ax, roll["true"][0, -1], [a, b], "k", others=False)
+            hand_lines(ax, roll["learnt + π̃"][0, -1], [a, b], "tab:red", "--", others=False)
+            for i in range(8):  # thumb- and middle-tip paths of 8 rollouts
+                for k, c, ls in (("true", "k", "-"), ("learnt + π̃", "tab:red", "--")):
+                    for s in (slice(0, 3), slice(3, 6)):
+                        lab = f"tips, {'true A, N, π' if k == 'true' else 'learnt Ñ and π̃'}"
+                        p = tips[k][i, :, s] * 1e3
+                        ax.plot(p[:, a], p[:, b], ls, color=c, lw=1, label=lab if i + s.start == 0 else None)
+            ax.set(aspect="equal", title=f"{view} view: press ▲ with π̃ learnt too")
+            ax.grid(alpha=0.3)
+        axes[0].set(xlabel="x (mm)", ylabel="z (mm)", xlim=(-100, 35), ylim=(-5, 235))
+        axes[1].set(xlabel="z (mm)", ylabel="y (mm, palm normal)", xlim=(-5, 235), ylim=(100, -8))
+        axes[0].legend(fontsize=7, loc="lower left")
+        fig.tight_layout()
+        """
+    ),
+    md(
+        """
+        Grey: the start posture of rollout 0; black / red dashed: the thumb and middle finger at the
+        end with the true $A$, $N$, $\\pi$ / the learnt $\\tilde N$ and $\\tilde\\pi$, and the thumb- and
+        middle-tip paths of 8 rollouts.
 
         Next: [04_your_own_data](04_your_own_data.ipynb) — the same pipeline on a recording of your own.
         """
