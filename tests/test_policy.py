@@ -132,3 +132,14 @@ def test_state_dependent_flag_is_checked():
     with pytest.raises(TypeError, match="state_dependent"):
         tc.learn_constraints(d.X, d.U, state_dependent="no")
     assert Trainer(constraint_basis=1).constraint_basis == 1
+
+
+def test_policy_stays_bounded_where_the_learnt_projection_vanishes():
+    """A full-rank learnt A~ (N~ ~ 1e-10, as the regularised pseudo-inverse gives) leaves pi~
+    unidentified: the ridge must give a small pi~, not huge weights (a relative-to-H ridge gave
+    NCPE 1e30 on such a sinusoidal trial)."""
+    tr = toy.generate("sinusoidal", 150, seed=0)[0]
+    Nproj = torch.full((1, 150, 2, 2), 0.0, dtype=torch.float64) + 1e-10 * torch.eye(2, dtype=torch.float64)
+    pol = fit_policy(tr.X[None], tr.u_ns[None], Nproj, "rbf", basis=16)
+    with torch.no_grad():
+        assert float(pol(tr.X[None]).abs().max()) <= 10 * float(tr.u_ns.abs().max())

@@ -92,14 +92,18 @@ def _fit_rbf(X, U_ns, Nproj, basis_size, centres, seed, ridge) -> RBFPolicy:
     M = basis.num_basis
     H = U_ns.new_zeros(B, M * Q, M * Q)
     g = U_ns.new_zeros(B, M * Q)
+    free = U_ns.new_zeros(B)  # mean diagonal of the normal matrix with N = I
     for sl in _chunks(N):
         beta = basis(X[:, sl])  # (B, n, M)
+        free += beta.square().sum((1, 2)) / M
         Nn = Nproj[:, sl]  # (B, n, Q, Q): residual u - N W^T beta, Jacobian rows N_iq beta_m
         J = (Nn[..., :, None, :] * beta[..., None, :, None]).reshape(B, -1, M * Q)
         H += J.transpose(1, 2) @ J
         g += (J * U_ns[:, sl].reshape(B, -1, 1)).sum(1)
-    # Relative ridge: scale-free, and the minimum-norm answer in the unidentified directions.
-    lam = ridge * H.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(torch.finfo(H.dtype).tiny)
+    # Ridge relative to the unconstrained (N = I) normal matrix: scale-free, the minimum-norm
+    # answer in the unidentified directions, and pi~ -> 0 (not huge) where N~ ~ 0 (a full-rank
+    # A~: relative to H itself the weights grew to 1e15 on a sinusoidal toy trial).
+    lam = ridge * free.clamp_min(torch.finfo(H.dtype).tiny)
     H = H + lam[:, None, None] * torch.eye(M * Q, dtype=H.dtype, device=H.device)
     W = torch.linalg.solve(H, g[..., None])[..., 0].view(B, M, Q)
     return RBFPolicy(basis, W)
