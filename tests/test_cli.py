@@ -107,6 +107,21 @@ def test_evaluate_npz_matches_library(data, toy_model, capsys):
     assert "NPOE (eq. 15)" in out and "NNCE (eq. 16)" in out and "rank 1" in out
 
 
+def test_fit_with_policy_and_its_metrics(data, tmp_path):
+    model = tmp_path / "pol.pt"
+    r = run_cli("fit", data / "toy.npz", "--out", model, "--policy", "rbf", *TOY_OPTS)
+    assert r.returncode == 0, r.stderr
+    m = tc.load(model)
+    r = run_cli("evaluate", model, data / "toy.npz", "--json")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)["metrics"]
+    with np.load(data / "toy.npz") as f:
+        arrays = {k: f[k] for k in f.files}
+    want = tc.evaluate(m, arrays.pop("X"), arrays.pop("U"), **arrays)
+    assert got["NCPE"] == pytest.approx(float(want["NCPE"]), rel=1e-12)
+    assert got["NUPE"] == pytest.approx(float(want["NUPE"]), rel=1e-12)
+
+
 def test_evaluate_without_truth_says_what_is_absent(data, toy_model, capsys):
     rc, out, _ = call(capsys, "evaluate", toy_model[0], data / "toy.csv")
     assert rc == 0

@@ -254,6 +254,7 @@ def cmd_fit(args) -> int:
         centres=args.centres,
         max_rank=args.max_rank,
         seed=args.seed,
+        policy=None if args.policy == "none" else args.policy,
     )
     t0 = time.perf_counter()
     with _user_errors():
@@ -365,6 +366,9 @@ def cmd_evaluate(args) -> int:
             u_ns = model.null_space_component(X)
             e10 = eq10(u_ns, U - u_ns, model.projection(X)) / (X.shape[0] * total_variance(U))
     metrics = {k: float(res[k]) for k, _, _ in METRICS if k in res}
+    for k in ("NUPE", "NCPE"):  # a model with a learnt policy (fit --policy), truth N and pi
+        if k in res:
+            metrics[k] = float(res[k])
     missing = {k: [a for a in need if a not in rec.truth] for k, _, need in METRICS if k not in res}
     if "NNCE" in missing and not missing["NNCE"]:
         missing.pop("NNCE")  # u_ns present: a model without step 1 (no u~_ns) has no NNCE
@@ -386,7 +390,7 @@ def cmd_evaluate(args) -> int:
     print(f"data {args.data}: {out['points']} points")
     if e10 is not None:
         print(f"  eq. (10) with the model's u~_ns (normalised by N sigma_u^2): {_g(out['eq10'])}")
-    for k, eq, _ in METRICS:
+    for k, eq, *_ in (*METRICS, ("NUPE", "policy"), ("NCPE", "policy")):
         if k in metrics:
             print(f"  {k} ({eq}): {_g(metrics[k])}")
     for k, absent in missing.items():
@@ -519,6 +523,12 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--log-dir", metavar="DIR", help="write a tensorboard run to DIR/RUN")
     f.add_argument("--run-name", metavar="NAME", help="the run's folder name (default: time stamp)")
     f.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+    f.add_argument(
+        "--policy",
+        choices=("none", "rbf", "mlp"),
+        default="none",
+        help="also learn the null-space policy pi~ (min sum ||u~_ns - N~ pi~||^2), stored in MODEL",
+    )
     f.set_defaults(func=cmd_fit)
 
     e = sub.add_parser(
