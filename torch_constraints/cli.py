@@ -292,7 +292,10 @@ def cmd_fit(args) -> int:
         f"constraint_basis={cfg['constraint_basis']}) in {seconds:.2f} s"
     )
     curve = [f"{s}: {_g(v)}" for s, v in enumerate(model.eq10.tolist()) if math.isfinite(v)]
-    print(f"eq. (10) on the training data after 0, 1, ... rows (normalised): {'  '.join(curve)}")
+    print(
+        "eq. (10) on the training data after 0, 1, ... rows (sum over points, in units of "
+        f"mean ||u||^2; the last is full rank): {'  '.join(curve)}"
+    )
     print(f"saved {out} (and {_sidecar(out).name})")
     if model.run_dir is not None:
         print(f"tensorboard run {model.run_dir}: view with  tensorboard --logdir {args.log_dir}")
@@ -389,7 +392,7 @@ def cmd_evaluate(args) -> int:
     print(f"model {args.model}: rank {out['rank']} ({alg}), P={P}, Q={Q}")
     print(f"data {args.data}: {out['points']} points")
     if e10 is not None:
-        print(f"  eq. (10) with the model's u~_ns (normalised by N sigma_u^2): {_g(out['eq10'])}")
+        print(f"  eq. (10) with the model's u~_ns (mean over points / sigma_u^2): {_g(out['eq10'])}")
     for k, eq, *_ in (*METRICS, ("NUPE", "policy"), ("NCPE", "policy")):
         if k in metrics:
             print(f"  {k} ({eq}): {_g(metrics[k])}")
