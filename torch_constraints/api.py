@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
@@ -370,6 +371,7 @@ class LearnedConstraints:
         stored: pass them again to :func:`load`."""
         path = Path(path)
         state = _to_cpu(self.state())
+        state["sha256"] = _digest(state)
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
         try:
             with os.fdopen(fd, "wb") as f:
@@ -434,7 +436,9 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
     """Load a model written by :meth:`LearnedConstraints.save`.
 
     Loading never runs code from the file (``torch.load(weights_only=True)``). A truncated,
-    corrupted or foreign file raises ``ValueError``. Models learnt with ``features`` (Alg. 1)
+    corrupted (SHA-256 of the contents, written by :meth:`LearnedConstraints.save`), foreign or
+    inconsistent file raises ``ValueError`` naming the file; a loaded model has predicted at its
+    own centres. Models learnt with ``features`` (Alg. 1)
     need the same ``features`` callable again.
     """
     path = Path(path)
@@ -448,33 +452,95 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
         ) from None
     if not isinstance(state, dict) or state.get("format") != _FORMAT_NAME:
         raise ValueError(f"{path} is not a torch_constraints model file")
-    if state.get("version") != FORMAT_VERSION:
+    version = state.get("version")
+    if not isinstance(version, int) or version != FORMAT_VERSION:
         raise ValueError(
-            f"{path} has format version {state.get('version')}; this library reads version {FORMAT_VERSION}"
+            f"{path} has format version {version!r}; this library reads version {FORMAT_VERSION}"
         )
+    digest = state.pop("sha256", None)
+    if not isinstance(digest, str):
+        raise ValueError(f"{path} has no checksum: not written by LearnedConstraints.save()")
+    if digest != _digest(state):
+        raise ValueError(f"{path} is corrupted (its checksum does not match its contents)")
     try:
-        config = json.loads(state["config"])
-        batched = bool(state["batched"])
-        c = state["cm"]
-        if state["has_features"] and features is None:
-            raise ValueError(f"{path} holds an Alg. 1 model: pass its features= to load()")
-        feats = _wrap_features(features, batched) if state["has_features"] else None
-        cm = ConstraintModel(
-            RBFBasis(c["centres"], c["width"]),
-            list(c["weights"]),
-            c["active"],
-            int(c["row_dim"]),
-            feats,
-        )
-        ns = None
-        if state["ns"] is not None:
-            n = state["ns"]
-            ns = NullSpaceComponent(RBFBasis(n["centres"], n["width"]), n["weight"], n["scale"])
-        model = LearnedConstraints(ns, cm, batched, config, state["eq10"], state["ns_cost"], features)
-        model._policy = _policy_from_state(state.get("policy"))
+        model = _from_state(state, features)
+        _smoke_test(model)
         return model
-    except (KeyError, TypeError) as e:
+    except ValueError as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"{path}: {e}") from None
+    except KeyError as e:
         raise ValueError(f"{path} is an incomplete torch_constraints model file (missing {e})") from None
+    except Exception as e:  # a field of another type or shape: one clear message
+        raise ValueError(f"{path} is an inconsistent model file ({type(e).__name__}: {e})") from None
+
+
+def _digest(state: dict) -> str:
+    """SHA-256 over the state's keys, values and tensor bytes (in a fixed order): a changed
+    bit anywhere in a saved model is detected on load."""
+    h = hashlib.sha256()
+
+    def walk(obj):
+        if isinstance(obj, dict):
+            for k in sorted(obj, key=str):
+                h.update(repr(k).encode())
+                walk(obj[k])
+        elif isinstance(obj, (list, tuple)):
+            h.update(f"[{len(obj)}".encode())
+            for v in obj:
+                walk(v)
+        elif isinstance(obj, Tensor):
+            t = obj.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        else:
+            h.update(repr(obj).encode())
+
+    walk(state)
+    return h.hexdigest()
+
+
+def _smoke_test(model: LearnedConstraints) -> None:
+    """Predict at the model's own RBF centres: a file whose parts do not fit together fails
+    here, with a clear error, rather than at the user's first prediction."""
+    c = model._cm.basis.centres
+    if c.ndim != 3:
+        raise ValueError(f"constraint centres must have shape (B, M, P), got {tuple(c.shape)}")
+    X = c if model.batched else c[0]
+    if model._cm.features is not None:
+        return  # user code: not run on load
+    outs = [model.projection(X)]
+    if model._ns is not None:
+        outs.append(model.null_space_component(X))
+    if model._policy is not None:
+        outs.append(model.policy(X))
+    if not all(bool(torch.isfinite(o).all()) for o in outs):
+        raise ValueError("its predictions are not finite")
+
+
+def _from_state(state: dict, features: Callable | None) -> LearnedConstraints:
+    """The model of a checked file state (any error is turned into ``ValueError`` by :func:`load`)."""
+    config = json.loads(state["config"])
+    batched = bool(state["batched"])
+    c = state["cm"]
+    if state["has_features"] and features is None:
+        raise ValueError("it holds an Alg. 1 model: pass its features= to load()")
+    feats = _wrap_features(features, batched) if state["has_features"] else None
+    cm = ConstraintModel(
+        RBFBasis(c["centres"], c["width"]),
+        list(c["weights"]),
+        c["active"],
+        int(c["row_dim"]),
+        feats,
+    )
+    ns = None
+    if state["ns"] is not None:
+        n = state["ns"]
+        ns = NullSpaceComponent(RBFBasis(n["centres"], n["width"]), n["weight"], n["scale"])
+    model = LearnedConstraints(ns, cm, batched, config, state["eq10"], state["ns_cost"], features)
+    model._policy = _policy_from_state(state.get("policy"))
+    return model
 
 
 # ---------------------------------------------------------------------------- learning

@@ -62,6 +62,10 @@ def _read_npz(path: Path) -> dict:
             return {k: f[k] for k in f.files}
     except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
         _fail(path, f"not a readable .npz file ({type(e).__name__}: {e})")
+    except MemoryError:
+        _fail(path, "an array header claims more memory than this machine has (corrupt file?)")
+    except Exception as e:  # zlib.error, NotImplementedError (zip flags), RuntimeError (encrypted)...
+        _fail(path, f"not a readable .npz file ({type(e).__name__}: {e})")
 
 
 def _column_block(path: Path, header: list[str], prefix: str) -> list[int]:
@@ -70,9 +74,10 @@ def _column_block(path: Path, header: list[str], prefix: str) -> list[int]:
     if not found:
         _fail(path, f"no {prefix}0, {prefix}1, … columns (header: {', '.join(header)})")
     n = max(found) + 1
-    missing = [f"{prefix}{k}" for k in range(n) if k not in found]
-    if missing:
-        _fail(path, f"missing column(s) {', '.join(missing)}")
+    if n > len(found):  # a gap: list a few (an index like x1000000 must not list them all)
+        missing = [f"{prefix}{k}" for k in range(min(n, len(found) + 5)) if k not in found]
+        more = "" if n <= len(found) + 5 else f", … (up to {prefix}{n - 1})"
+        _fail(path, f"missing column(s) {', '.join(missing)}{more}")
     return [found[k] for k in range(n)]
 
 
@@ -165,8 +170,8 @@ def read_recording(path: str | os.PathLike) -> Recording:
         if g.shape != (N,):
             _fail(path, f"groups must have shape ({N},), got {g.shape}")
         gf = _numeric(path, "groups", g)
-        if not np.isfinite(gf).all() or (gf != np.round(gf)).any():
-            _fail(path, "groups must hold integer labels")
+        if not np.isfinite(gf).all() or (gf != np.round(gf)).any() or (np.abs(gf) > 2.0**62).any():
+            _fail(path, "groups must hold integer labels (|label| <= 2**62)")
         groups = gf.astype(np.int64)
     truth = {}
     for k, shape in TRUTH_KEYS.items():
