@@ -767,8 +767,9 @@ _replacements = st.one_of(
 @pytest.mark.xfail(
     strict=False,
     reason="with a valid checksum recomputed over the mutated state, load's consistency checks "
-    "(every error a ValueError naming the file; a prediction at the model's own centres) pass 2400 "
-    "of the examples tried, but a flipped `batched` flag makes another valid model (a batch of one) "
+    "(every error a ValueError naming the file; a prediction at the model's own centres) held for "
+    "the 49 examples before it in the long profile, but a flipped `batched` flag makes another "
+    "valid model (a batch of one) "
     "that then, by design, refuses this test's unbatched X; files written by save() carry the "
     "checksum, so such a change is refused on load",
 )
