@@ -1236,14 +1236,7 @@ def test_arm_near_singularity_task_space_b_known(arm, algorithm):
     assert _projection_error(m.projection(te["X"]), te["N"]) < 0.1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trainer.Trainer._ns_starts: with one RBF (ns_basis=1, or 'auto' for N=1) and Q=1, "
-    "W_ls.std() over one element is NaN (torch UserWarning 'degrees of freedom <= 0'), every "
-    "start is NaN (Q=1 has no projection starts) and the NaN fit is kept: u_ns weights NaN, "
-    "null_space_component() NaN",
-)
-def test_ns_basis_1_single_action_known():
+def test_ns_basis_1_single_action():
     g = torch.Generator().manual_seed(0)
     X = torch.rand(20, 2, generator=g, dtype=torch.float64)
     U = 1 + 0.1 * torch.rand(20, 1, generator=g, dtype=torch.float64)
@@ -1253,15 +1246,8 @@ def test_ns_basis_1_single_action_known():
     assert bool(torch.isfinite(m.null_space_component(X)).all())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trainer.Trainer._step1: with one point the validation split (at least one point) "
-    "leaves no training point: zero weights, G = 1e-300 I (0 in float32): float64 gives NaN u_ns "
-    "(Q=2) or a LinAlgError in eigh (_constant_closed_form, Q=3), float32 a singular "
-    "linalg.solve in _ns_starts (torch._C._LinAlgError)",
-)
 @pytest.mark.parametrize("q, dtype", [(2, torch.float64), (3, torch.float64), (2, torch.float32)])
-def test_single_point_step1_known(q, dtype):
+def test_single_point_step1(q, dtype):
     X = torch.tensor([[0.3]], dtype=torch.float64)
     U = torch.randn(1, q, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     try:

@@ -648,6 +648,11 @@ def learn_constraints(
         raise ValueError(
             "U is all zero" + (f" for problem(s) {zero.nonzero().flatten().tolist()}" if batched else "")
         )
+    if null_space_component is None and N < 2:
+        raise ValueError(
+            f"X has {N} point: step 1 needs at least 2 (one is held out to select the fit), "
+            "or pass null_space_component="
+        )
     _check_basis("ns_basis", ns_basis, N)
     _check_basis("constraint_basis", constraint_basis, N)
     _check_choice("centres", centres, CENTRES)

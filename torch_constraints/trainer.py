@@ -295,7 +295,10 @@ class Trainer:
         # One perturbation pattern for all problems: results do not depend on the batch.
         noise = torch.randn(R, M, Q, generator=gen, dtype=Un.dtype).to(Un.device).expand(B, R, M, Q).clone()
         noise[:, 0] = 0
-        spread = W_ls.std(dim=(1, 2), keepdim=True).clamp_min(1e-3)[:, None]
+        if W_ls[0].numel() > 1:
+            spread = W_ls.std(dim=(1, 2), keepdim=True).clamp_min(1e-3)[:, None]
+        else:  # one RBF and Q = 1: no spread to measure (std of one value is NaN)
+            spread = W_ls.new_full((W_ls.shape[0], 1, 1, 1), 1e-3)
         perturbed = W_ls[:, None] + 0.5 * spread * noise
         return W_ls, torch.cat([perturbed, Wt[:, 1:]], dim=1)
 
