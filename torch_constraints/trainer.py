@@ -515,7 +515,6 @@ class Trainer:
         """
         B, N, Q = Uns.shape
         w = weight if weight is not None else Uns.new_ones(B, N)
-        ones = Uns.new_ones(B, N)
         prev = Uns.new_zeros(B, N, 0, R)
         energy = ((Uns + Uts).square().sum(-1) * w).sum(-1)
         E_w = [(Uts.square().sum(-1) * w).sum(-1)]
@@ -569,21 +568,12 @@ class Trainer:
             )
         act = torch.stack(active, 1) if weights else torch.zeros(B, 0, dtype=torch.bool, device=Uns.device)
         # eq. (10) at every rank on all points (and on the evaluation points) after refinement
-        E, V = [Uts.square().sum((-1, -2))], []
         ev = eval_weight
-        if ev is not None:
-            V.append((Uts.square().sum(-1) * ev).sum(-1))
-        prev = Uns.new_zeros(B, N, 0, R)
-        for W_s in weights:
-            E.append(self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, ones))
-            if ev is not None:
-                V.append(self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, ev))
-            prev = append_row(prev, beta_c @ W_s)
+        E, V = self._eq10_per_rank(weights, beta_c, Uns, Uts, Phi, R, ev)
         rank = act.sum(1)
         ar = torch.arange(B, device=Uns.device)
-        V = torch.stack(V, 1) if ev is not None else None
         val = V[ar, rank] if ev is not None else None
-        return {"weights": weights, "active": act, "E": torch.stack(E, 1), "val": val, "V": V}
+        return {"weights": weights, "active": act, "E": E, "val": val, "V": V}
 
     def _refine_last_rows(self, weights, kind, active_cols, prevs, beta_c, Uns, Uts, Phi, R, weight):
         """Refit each problem's last kept row by eq. (10), given the rows before it.
@@ -733,16 +723,21 @@ class Trainer:
             self.objective = obj
         return out
 
-    def _eq10_per_rank(self, weights, beta_c, Uns, Uts, Phi):
-        """Eq. (10) on all points after ``0..S`` rows, ``(B, S + 1)``."""
+    def _eq10_per_rank(self, weights, beta_c, Uns, Uts, Phi, R, eval_weight=None):
+        """Eq. (10) after ``0..S`` rows ``(B, S + 1)`` on all points and, with ``eval_weight``
+        ``(B, N)``, on those points too (else ``None``): one pass over the rows for both."""
         B, N, _ = Uns.shape
         ones = Uns.new_ones(B, N)
-        E = [Uts.square().sum((-1, -2))]
-        prev = Uns.new_zeros(B, N, 0, weights[0].shape[-1] + 1)
+        E, V = [Uts.square().sum((-1, -2))], []
+        if eval_weight is not None:
+            V.append((Uts.square().sum(-1) * eval_weight).sum(-1))
+        prev = Uns.new_zeros(B, N, 0, R)
         for W_s in weights:
             E.append(self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, ones))
+            if eval_weight is not None:
+                V.append(self._row_cost(beta_c, W_s, Uns, Uts, prev, Phi, eval_weight))
             prev = append_row(prev, beta_c @ W_s)
-        return torch.stack(E, 1)
+        return torch.stack(E, 1), (torch.stack(V, 1) if eval_weight is not None else None)
 
     # ------------------------------------------------------------------ the pipeline
     def fit(
@@ -793,15 +788,15 @@ class Trainer:
         )
         beta_c = basis_c(X) if M_c > 1 else Un.new_ones(B, N, 1)
         kinds = ("constant", "mixed", "rbf")
+
+        def pk(t):  # the model-selection points of a per-point tensor
+            return t if t is None or sub is None else t[:, sub]
+
         if M_c == 1 or S_max == 0:
             choice = torch.zeros(B, dtype=torch.long, device=U.device)
         elif self.row_model == "auto":
-            if sub is None:
-                choice = self._choose_rows(beta_c, Uns, Uts, Phi, R, S_max, self.groups)
-            else:
-                pick = lambda t: None if t is None else t[:, sub]  # noqa: E731
-                g_sub = None if self.groups is None else self.groups[sub.cpu()]
-                choice = self._choose_rows(pick(beta_c), pick(Uns), pick(Uts), pick(Phi), R, S_max, g_sub)
+            g_sub = self.groups if sub is None or self.groups is None else self.groups[sub.cpu()]
+            choice = self._choose_rows(pk(beta_c), pk(Uns), pk(Uts), pk(Phi), R, S_max, g_sub)
         else:
             choice = torch.full((B,), kinds.index(self.row_model), device=U.device)
         self._trace = [] if self.writer is not None else None
@@ -815,7 +810,6 @@ class Trainer:
                     k: self._grow(beta_c, Uns, Uts, Phi, R, S_max, kinds[k]) for k in choice.unique().tolist()
                 }
             else:  # rows and rank on the subsample, then every kept row polished on all points
-                pk = lambda t: None if t is None else t[:, sub]  # noqa: E731
                 seqs = {
                     k: self._grow(pk(beta_c), pk(Uns), pk(Uts), pk(Phi), R, S_max, kinds[k])
                     for k in choice.unique().tolist()
@@ -827,7 +821,7 @@ class Trainer:
             rbf_row = (choice[:, None] == 2) | ((choice[:, None] == 1) & (pos == rank - 1))
             if sub is not None and weights:
                 weights = self._polish_rows(weights, active, rbf_row, beta_c, Uns, Uts, Phi, R)
-                seq["E"] = self._eq10_per_rank(weights, beta_c, Uns, Uts, Phi)
+                seq["E"] = self._eq10_per_rank(weights, beta_c, Uns, Uts, Phi, R)[0]
             log.extend(self._trace or [])
         finally:
             self._trace, self._bars = None, False

@@ -8,6 +8,14 @@ from dataclasses import dataclass
 import torch
 
 
+def as_generator(seed: int | torch.Generator | None) -> torch.Generator | None:
+    """``seed`` of the systems' ``generate``: an int (a fresh seeded generator), a
+    ``torch.Generator`` (used as is) or ``None`` (the global RNG)."""
+    if seed is None or isinstance(seed, torch.Generator):
+        return seed
+    return torch.Generator().manual_seed(int(seed))
+
+
 @dataclass
 class TrajectoryData:
     """Fields every simulated trajectory set has (``M`` points, trajectory-major); the systems'

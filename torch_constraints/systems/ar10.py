@@ -74,7 +74,7 @@ from pathlib import Path
 import torch
 
 from torch_constraints.kinematics import KinematicChain
-from torch_constraints.systems._euler import TrajectoryData, euler_records
+from torch_constraints.systems._euler import TrajectoryData, as_generator, euler_records
 
 __all__ = [
     "DEFAULT_URDF",
@@ -396,12 +396,7 @@ class AR10Hand:
 
         ``seed``: int (reproducible), a ``torch.Generator``, or None (global RNG).
         """
-        if isinstance(seed, torch.Generator):
-            gen = seed
-        elif seed is None:
-            gen = None
-        else:
-            gen = torch.Generator().manual_seed(int(seed))
+        gen = as_generator(seed)
         q0 = self.sample_start(n_traj, gen)
         targets = self.sample_targets(n_traj, gen)
         gains = self.sample_gains(n_traj, gen)

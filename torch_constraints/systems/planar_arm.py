@@ -37,7 +37,7 @@ from pathlib import Path
 import torch
 
 from torch_constraints.kinematics import KinematicChain
-from torch_constraints.systems._euler import TrajectoryData, euler_records
+from torch_constraints.systems._euler import TrajectoryData, as_generator, euler_records
 
 __all__ = [
     "DEFAULT_URDF",
@@ -271,12 +271,7 @@ class PlanarArm:
         ``seed``: int (reproducible), a ``torch.Generator``, or None (global RNG).
         """
         _selection_index(selection)
-        if isinstance(seed, torch.Generator):
-            gen = seed
-        elif seed is None:
-            gen = None
-        else:
-            gen = torch.Generator().manual_seed(int(seed))
+        gen = as_generator(seed)
         q0 = self.sample_start(n_traj, gen)
         targets = self.sample_targets(n_traj, gen)
         return self.rollout(q0, targets, selection, n_steps)
