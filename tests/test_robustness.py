@@ -13,9 +13,9 @@ Every ``learn_constraints`` example is tiny (N <= 40, a few RBFs, ``max_iter=10`
 ``select_iter=5``) and runs under a wall-clock alarm: a hang fails the test instead of
 blocking it.
 
-Known failures that need fixes outside the input checks are strict ``xfail`` tests below
-(section "known failures"); the property strategies leave those inputs out, each at the place
-marked ``KNOWN:``, so that the properties test everything else.
+Known failures are strict ``xfail`` tests (section "known failures"; one left). The property
+strategies draw every input they can build, including the once-known failures now fixed
+(tiny and huge magnitudes, float32 with L-BFGS or with fewer distinct states than RBFs).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, Phase, assume, event, given, note, settings
+from hypothesis import HealthCheck, Phase, event, example, given, note, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from torch import Tensor
@@ -217,21 +217,6 @@ def learn_specs(draw) -> dict:
     spec["bad_type"] = (
         draw(st.sampled_from(["list", "tuple", "scalar", "str", "dict"])) if fault == "bad_type" else None
     )
-    # KNOWN: tiny but non-zero X in float32 (or below ~1e-150 in float64) breaks the RBF widths
-    # (test_tiny_x_float32_known, test_tiny_x_float64_known); such data are drawn with X rescaled.
-    tiny_x = spec["x_exp"] < (-14 if spec["dtype"] == torch.float32 else -140)
-    if tiny_x and spec["x_form"] != "constant":
-        spec["x_exp"] = -2
-    # KNOWN: step 1 on a single point fails (test_single_point_step1_known).
-    if spec["n"] == 1 and spec["uns"] is None and fault != "empty":
-        spec["n"] = 2
-    # KNOWN: L-BFGS in float32 returns NaN weights (test_lbfgs_float32_known).
-    if spec["dtype"] == torch.float32 and spec["options"]["solver"] == "lbfgs":
-        spec["options"]["solver"] = "lm"
-    # KNOWN: ns_basis=1 with Q=1 gives NaN u_ns (test_ns_basis_1_single_action_known).
-    # ("auto" picks M = N below 16 points)
-    if spec["q"] == 1 and (spec["ns_basis"] == 1 or (spec["ns_basis"] == "auto" and spec["n"] == 1)):
-        spec["ns_basis"] = 2
     return spec
 
 
@@ -436,36 +421,12 @@ def _check_model(model, X_in, kw: dict, spec: dict) -> None:
     assert eq10.shape[-1] >= 1
 
 
-def _float32_collinear(X, kw: dict) -> bool:
-    """float32 step 1 with fewer distinct states than RBFs (collinear features)."""
-    if kw.get("dtype") != torch.float32 or "null_space_component" in kw or not hasattr(X, "shape"):
-        return False
-    try:
-        with np.errstate(over="ignore"):
-            A = np.asarray(
-                X.float() if isinstance(X, Tensor) else np.asarray(X, dtype=np.float32), dtype=np.float32
-            )
-    except (TypeError, ValueError, RuntimeError):
-        return False
-    if A.ndim not in (2, 3) or 0 in A.shape:
-        return False
-    A = A if A.ndim == 3 else A[None]
-    M = kw["ns_basis"]
-    if M == "auto":
-        M = min(16, A.shape[1])
-    if isinstance(M, bool) or not isinstance(M, int):
-        return False
-    distinct = min(len(np.unique(a, axis=0)) for a in A)
-    return 2 <= M and distinct < M
-
-
 @_examples("learn")
 @given(spec=learn_specs())
 def test_learn_constraints_property(spec):
     """Any input gives a valid model or a TypeError/ValueError naming an argument; never
     another exception, a hang, or NaN in predictions."""
     X, U, kw = _materialise(spec)
-    assume(not _float32_collinear(X, kw))  # KNOWN: test_float32_fewer_distinct_states_than_rbfs_known
     for name, A in (("X", X), ("U", U)):
         note(f"{name}: {type(A).__name__} {getattr(A, 'dtype', '')} {tuple(getattr(A, 'shape', ()))}")
     with warnings.catch_warnings():
@@ -548,31 +509,8 @@ def _npz_arrays(draw, valid: bool) -> dict:
     for k in keys:
         dt = draw(float_dtypes)
         shape = draw(hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=4))
-        if k == "groups" and np.dtype(dt).kind == "f":
-            # KNOWN: integer-valued labels beyond int64 wrap silently (test_groups_out_of_int64_range_known)
-            el = st.one_of(
-                st.floats(-1e15, 1e15),
-                st.sampled_from([math.nan, math.inf, 0.5]),
-                st.integers(-9, 9).map(float),
-            )
-            out[k] = draw(hnp.arrays(dt, shape, elements=el))
-        else:
-            out[k] = draw(hnp.arrays(dt, shape))
+        out[k] = draw(hnp.arrays(dt, shape))
     return out
-
-
-def _zip_header_fields(raw: bytes) -> set[int]:
-    """Byte offsets of the zip entries' version, flag and compression-method fields.
-
-    KNOWN: flipping them makes zipfile raise NotImplementedError / RuntimeError, which
-    read_recording lets through (test_npz_zip_flags_known)."""
-    pos = set()
-    for sig, fields in ((b"PK\x03\x04", range(4, 10)), (b"PK\x01\x02", range(4, 12))):
-        i = raw.find(sig)
-        while i >= 0:
-            pos.update(i + f for f in fields)
-            i = raw.find(sig, i + 1)
-    return pos
 
 
 @st.composite
@@ -586,32 +524,25 @@ def recording_files(draw) -> tuple[str, bytes]:
     if kind in ("npz", "npz_valid", "npz_corrupt"):
         arrays = _npz_arrays(draw, valid=kind != "npz")
         buf = io.BytesIO()
-        # KNOWN: corrupt *compressed* members raise zlib.error (test_npz_corrupt_deflate_known):
-        # corrupted files are written uncompressed.
-        if kind != "npz_corrupt" and draw(st.booleans()):
+        if draw(st.booleans()):
             np.savez_compressed(buf, **arrays)
         else:
             np.savez(buf, **arrays)
         raw = bytearray(buf.getvalue())
         if kind == "npz_corrupt":
-            safe = sorted(set(range(len(raw))) - _zip_header_fields(bytes(raw)))
             for op in draw(
                 st.lists(st.sampled_from(["flip", "truncate", "overwrite", "append"]), min_size=1, max_size=3)
             ):
                 if not raw:
                     break
                 if op == "flip":
-                    at = draw(st.sampled_from(safe)) if safe else 0
-                    if at < len(raw):
-                        raw[at] ^= 1 << draw(st.integers(0, 7))
+                    raw[draw(st.integers(0, len(raw) - 1))] ^= 1 << draw(st.integers(0, 7))
                 elif op == "truncate":
                     raw = raw[: draw(st.integers(0, len(raw) - 1))]
-                    safe = [s for s in safe if s < len(raw)]
                 elif op == "overwrite":
                     at = draw(st.integers(0, len(raw) - 1))
                     junk = draw(st.binary(min_size=1, max_size=16))
-                    if not any(at <= h < at + len(junk) for h in _zip_header_fields(bytes(raw))):
-                        raw[at : at + len(junk)] = junk
+                    raw[at : at + len(junk)] = junk
                 else:
                     raw += draw(st.binary(min_size=1, max_size=32))
         return ".npz", bytes(raw)
@@ -724,8 +655,8 @@ _foreign = st.recursive(
 def test_load_truncated_random_or_foreign_file_property(small_model, kind, data):
     """A model file cut at any length, random bytes, or a torch file of any other object (here
     nested lists, dicts and tensors without the model header): ``load`` raises ValueError
-    naming the file. (Files *with* the header but corrupted contents: the known failures
-    test_load_mutated_model_file_property and test_load_bit_flips_known.)"""
+    naming the file. (Files *with* the header but corrupted contents:
+    test_load_mutated_model_file_property and test_load_bit_flips.)"""
     _, model = small_model
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "m.pt"
@@ -764,20 +695,14 @@ _replacements = st.one_of(
 )
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="with a valid checksum recomputed over the mutated state, load's consistency checks "
-    "(every error a ValueError naming the file; a prediction at the model's own centres) held for "
-    "the 49 examples before it in the long profile, but a flipped `batched` flag makes another "
-    "valid model (a batch of one) "
-    "that then, by design, refuses this test's unbatched X; files written by save() carry the "
-    "checksum, so such a change is refused on load",
-)
 @settings(_examples("mutate"), phases=[Phase.explicit, Phase.generate])
 @given(where=st.sampled_from(_STATE_PATHS), value=_replacements, delete=st.booleans())
+@example(where=("batched",), value=True, delete=False)  # found by the long profile
 def test_load_mutated_model_file_property(small_model, where, value, delete):
     """A model file (right header) with one field changed or deleted: ``load`` should raise
-    ValueError naming the file, or give a model whose predictions work (right shapes, finite)."""
+    ValueError naming the file, or give a model whose predictions work (right shapes, finite).
+    A flipped ``batched`` flag gives another valid model, a batch of one, which takes
+    ``(1, N, P)`` states (files written by ``save`` carry the checksum: refused on load)."""
     d, model = small_model
     state = model.state()
     node = state
@@ -798,10 +723,11 @@ def test_load_mutated_model_file_property(small_model, where, value, delete):
         except ValueError as e:
             assert str(p) in str(e), str(e)
             return
-        P = loaded.projection(d.X)
-        assert P.shape == (40, 2, 2) and bool(torch.isfinite(P).all())
+        X = d.X[None] if loaded.batched else d.X
+        P = loaded.projection(X)
+        assert P.shape == (*X.shape[:-1], 2, 2) and bool(torch.isfinite(P).all())
         if loaded._ns is not None:
-            assert bool(torch.isfinite(loaded.null_space_component(d.X)).all())
+            assert bool(torch.isfinite(loaded.null_space_component(X)).all())
 
 
 # --------------------------------------------------------------------------- edge cases
@@ -865,7 +791,7 @@ def test_unusual_array_types():
 
 def test_fewer_points_than_basis_and_two_points():
     """More RBFs than points is refused by name; two or five points give a valid model (one
-    point: test_single_point_step1_known)."""
+    point: test_single_point_step1)."""
     d = toy.generate("linear", 5, seed=2)[0]
     with pytest.raises(ValueError, match="ns_basis"):
         tc.learn_constraints(d.X, d.U, ns_basis=6, constraint_basis=1)
@@ -1161,29 +1087,31 @@ def test_load_refuses_disallowed_objects(tmp_path, small_model):
             tc.load(p)
 
 
-# --------------------------------------------------------------------------- known failures
-# Each needs a fix outside the input checks of api.py (the owners' files); strict: a fix makes
-# the test pass, and then the xfail mark must go.
+# --------------------------------------------------------------- magnitudes, float32, L-BFGS
+# Once known failures (strict xfails until fixed): lengths are measured in a power-of-two unit
+# where squares would under- or overflow (basis.length_unit), far points get overflow-free
+# softmax logits, L-BFGS returns its best finite iterate, the float32 ridge is above eps.
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=RuntimeError,
-    reason="basis.RBFBasis: width**2 underflows to 0 for X ~ 1e-30 in float32, -d2/(2 width^2) = 0/0 "
-    "= NaN features, trainer._whitening's SVD raises torch._C._LinAlgError (X is not normalised)",
-)
-def test_tiny_x_float32_known():
+def test_power_of_two_rescale_is_exact():
+    """X and U scaled by powers of two far outside [2^-40, 2^40]: the very same model
+    (bitwise), since only exact power-of-two rescaling is used."""
+    tr = toy.generate("limit_cycle", 80, seed=3)[0]
+    ref = tc.learn_constraints(tr.X, tr.U, ns_basis=9, constraint_basis=9, **FAST)
+    for sx, su in ((2.0**-600, 1.0), (2.0**300, 2.0**-900), (1.0, 2.0**450)):
+        m = tc.learn_constraints(tr.X * sx, tr.U * su, ns_basis=9, constraint_basis=9, **FAST)
+        assert m.rank == ref.rank
+        assert torch.equal(m.projection(tr.X * sx), ref.projection(tr.X))
+        assert torch.equal(m.null_space_component(tr.X * sx), ref.null_space_component(tr.X) * su)
+
+
+def test_tiny_x_float32():
     tr = toy.generate("limit_cycle", 60, seed=1)[0]
     m = tc.learn_constraints(tr.X * 1e-30, tr.U, dtype=torch.float32, ns_basis=4, constraint_basis=4, **FAST)
     assert bool(torch.isfinite(m.projection(tr.X * 1e-30)).all())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="X is not normalised: below ~1e-155 squared distances underflow (basis.RBFBasis), every "
-    "point looks alike and the model is wrong (limit cycle: rank 2, NPPE 0.95 at X * 1e-170)",
-)
-def test_tiny_x_float64_known():
+def test_tiny_x_float64():
     tr = toy.generate("limit_cycle", 150, seed=1)[0]
     te = toy.generate("limit_cycle", 200, seed=2, theta=tr.theta)[0]
     m = tc.learn_constraints(tr.X * 1e-170, tr.U)
@@ -1191,23 +1119,15 @@ def test_tiny_x_float64_known():
     assert float(nppe(te.N, m.projection(te.X * 1e-170), te.pi, te.U)) < 1e-6
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="learn_constraints tests U.square().sum() == 0 and Trainer.fit normalises U by its RMS: "
-    "U ~ 1e-200 underflows and is refused as 'U is all zero' (scale by max |U| first)",
-)
-def test_tiny_u_known():
+def test_tiny_u():
     tr = toy.generate("linear", 100, seed=1)[0]
     m = tc.learn_constraints(tr.X, tr.U * 1e-200)
+    ref = tc.learn_constraints(tr.X, tr.U)
     assert m.rank == 1
+    assert torch.allclose(m.projection(tr.X), ref.projection(tr.X), rtol=0, atol=1e-9)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="basis.RBFBasis.forward: far from every centre -d2/(2 width^2) overflows to -inf for "
-    "all centres, softmax gives NaN (model trained at scale 1e-10, predicted at 1e149)",
-)
-def test_prediction_far_from_data_known():
+def test_prediction_far_from_data():
     tr = toy.generate("linear", 60, seed=1)[0]
     m = tc.learn_constraints(tr.X * 1e-10, tr.U, ns_basis=4, constraint_basis=4, **FAST)
     Xf = torch.full((3, 2), 1e149, dtype=torch.float64)  # below the input limit 1.3e150
@@ -1215,25 +1135,41 @@ def test_prediction_far_from_data_known():
     assert bool(torch.isfinite(m.null_space_component(Xf)).all())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Trainer._grow: with objective eq8 the first row of a rank-2 constraint is any direction "
-    "of the row space (eq8 cost 0 for all); near the singularity u_ts = A^+ b lies along one "
-    "direction, the row found misses it, eq. (10) does not fall and the rank test stops at 0",
-)
-@pytest.mark.parametrize("algorithm", [1, 2])
-def test_arm_near_singularity_task_space_b_known(arm, algorithm):
-    """Near-singular arm with task-space b (|u_ts| up to ~25, u_ns only ~0.1 % of the energy)
-    and the true u_ns given: expected rank 2 and the null space; got rank 0 (eq. 10: 200 ->
-    200 after one row). With objective="eq10" Alg. 1 finds rank 2 (||N - N~||^2 ~ 0.04)."""
+def _near_singular_task_space(arm, algorithm):
     tr = _arm_data(150, 1, (0.3, 0.05, 0.05), 0.05, task="task_space", arm=arm)
     te = _arm_data(150, 2, (0.3, 0.05, 0.05), 0.05, task="task_space", arm=arm)
     kw = dict(centres="kmeans", null_space_component=tr["u_ns"])
     if algorithm == 1:
         kw["features"] = lambda X: arm.task(X)[1]
     m = tc.learn_constraints(tr["X"], tr["U"], **kw)
+    return m, _projection_error(m.projection(te["X"]), te["N"])
+
+
+def test_arm_near_singularity_task_space_b(arm):
+    """Near-singular arm with task-space b (|u_ts| up to ~25, u_ns only ~0.1 % of the energy)
+    and the true u_ns given, Alg. 1: rank 2 and the null space. The eq. (8) row of rank 1 is
+    any direction of the row space and missed u_ts (eq. 10: 149.9 -> 149.9, rank 0) until a
+    rejected row is retried by eq. (10) itself (Trainer._retry_row: 149.9 -> 0.033)."""
+    m, err = _near_singular_task_space(arm, 1)
     assert m.rank == 2
-    assert _projection_error(m.projection(te["X"]), te["N"]) < 0.1
+    assert err < 0.1
+
+
+# --------------------------------------------------------------------------- known failures
+# strict: a fix makes the test pass, and then the xfail mark must go.
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="Alg. 2, same data: the row space turns fast near the singularity. Constant rows "
+    "(chosen): the retried first row 149.9 -> 7.0, the eq. (8) second row misses u_ts again "
+    "(7.0 -> 7.01), rank 1; RBF rows 0.30 -> 0.27, above the 0.085 of the full-rank constraint "
+    "(N = 0, eq. 10 = sum ||u_ns||^2), rank 3",
+)
+def test_arm_near_singularity_task_space_b_alg2_known(arm):
+    m, err = _near_singular_task_space(arm, 2)
+    assert m.rank == 2
+    assert err < 0.1
 
 
 def test_ns_basis_1_single_action():
@@ -1259,15 +1195,8 @@ def test_single_point_step1(q, dtype):
     assert bool(torch.isfinite(m.projection(X)).all())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="solvers.lbfgs: when a round ends at a non-finite cost (float32 line search) it breaks "
-    "but returns that last iterate W (NaN) while reporting the best earlier cost: NaN u_ns "
-    "weights (limit cycle, 20 points: 11 NaN W with a finite cost), or NaN rows and then "
-    "torch._C._LinAlgError in eigh (trainer._const_inits / _constant_closed_form)",
-)
 @pytest.mark.parametrize("case", ["toy_limit_cycle", "random_q3"])
-def test_lbfgs_float32_known(case):
+def test_lbfgs_float32(case):
     if case == "toy_limit_cycle":
         d = toy.generate("limit_cycle", 20, seed=1)[0]
         X, U, kw = d.X, d.U, dict(ns_basis=16)
@@ -1279,15 +1208,8 @@ def test_lbfgs_float32_known(case):
     assert bool(torch.isfinite(m.projection(X)).all())
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=RuntimeError,
-    reason="trainer.Trainer._ns_starts: the ridge 1e-10 tr(G) is below float32 resolution, so with "
-    "fewer distinct states than RBFs (constant X, duplicated rows) G = beta^T beta stays singular "
-    "and torch.linalg.solve raises torch._C._LinAlgError (float64: fine)",
-)
 @pytest.mark.parametrize("form", ["constant", "duplicates"])
-def test_float32_fewer_distinct_states_than_rbfs_known(form):
+def test_float32_fewer_distinct_states_than_rbfs(form):
     g = np.random.default_rng(0)
     X = (
         np.tile(g.uniform(-1, 1, (1, 2)), (30, 1))

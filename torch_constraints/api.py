@@ -519,6 +519,35 @@ def _smoke_test(model: LearnedConstraints) -> None:
         raise ValueError("its predictions are not finite")
 
 
+def _check_shapes(state: dict) -> None:
+    """The parts of a file state fit together: ``(B, M, P)`` centres, ``(B,)`` widths, rows
+    ``(B, M, R - 1)``, ``active (B, S)``, u_ns weights ``(B, M_ns, Q)`` with ``Q = R`` for
+    Alg. 2 (``ValueError`` naming the part)."""
+    c = state["cm"]
+    shape = lambda t: tuple(t.shape) if isinstance(t, Tensor) else type(t).__name__  # noqa: E731
+    C = c["centres"]
+    if not isinstance(C, Tensor) or C.ndim != 3:
+        raise ValueError(f"constraint centres must have shape (B, M, P), got {shape(C)}")
+    B, M, P = C.shape
+    R = c["row_dim"]
+    if isinstance(R, Tensor):
+        R = R.item() if R.numel() == 1 and not R.dtype.is_floating_point and R.dtype != torch.bool else None
+    if not isinstance(R, int) or isinstance(R, bool) or R < 1:
+        raise ValueError(f"row_dim must be a positive int, got {c['row_dim']!r}")
+    parts = [("constraint width", c["width"], (B,)), ("active", c["active"], (B, len(c["weights"])))]
+    parts += [(f"row {s} weights", W, (B, M, R - 1)) for s, W in enumerate(c["weights"])]
+    n = state["ns"]
+    if n is not None:
+        W = n["weight"]
+        M_ns = W.shape[1] if isinstance(W, Tensor) and W.ndim == 3 else -1
+        Q = R if not state["has_features"] else (W.shape[-1] if M_ns >= 0 else -1)
+        parts += [("u_ns weights", W, (B, M_ns, Q)), ("u_ns centres", n["centres"], (B, M_ns, P))]
+        parts += [("u_ns width", n["width"], (B,)), ("u_ns scale", n["scale"], (B,))]
+    for name, t, want in parts:
+        if not isinstance(t, Tensor) or tuple(t.shape) != want or -1 in want:
+            raise ValueError(f"{name} must have shape {want}, got {shape(t)}")
+
+
 def _from_state(state: dict, features: Callable | None) -> LearnedConstraints:
     """The model of a checked file state (any error is turned into ``ValueError`` by :func:`load`)."""
     config = json.loads(state["config"])
@@ -527,6 +556,7 @@ def _from_state(state: dict, features: Callable | None) -> LearnedConstraints:
     if state["has_features"] and features is None:
         raise ValueError("it holds an Alg. 1 model: pass its features= to load()")
     feats = _wrap_features(features, batched) if state["has_features"] else None
+    _check_shapes(state)
     cm = ConstraintModel(
         RBFBasis(c["centres"], c["width"]),
         list(c["weights"]),
@@ -643,7 +673,7 @@ def learn_constraints(
         raise ValueError(f"X and U must be non-empty, got X {tuple(X.shape)} and U {tuple(U.shape)}")
     _check_finite("X", X)
     _check_finite("U", U)
-    zero = U.square().sum((-1, -2)) == 0
+    zero = U.abs().amax((-1, -2)) == 0
     if bool(zero.any()):
         raise ValueError(
             "U is all zero" + (f" for problem(s) {zero.nonzero().flatten().tolist()}" if batched else "")

@@ -19,6 +19,19 @@ __all__ = ["RBFBasis", "grid_centres", "kmeans_centres"]
 
 CENTRES = ("auto", "grid", "kmeans")
 
+# Lengths within [2**-40, 2**40] are used as given; outside it (X in 1e-30 m, say) distances are
+# measured in units of a power of two, which is exact, so that squares neither under- nor
+# overflow. Inside it nothing is rescaled: results are bitwise those of the plain formulas.
+_SAFE_EXP = 40
+
+
+def length_unit(length: Tensor) -> Tensor:
+    """The power of two in which lengths ``(B,)`` are measured: 1 inside ``[2^-40, 2^40]``,
+    else ``2^floor(log2 length)`` (a zero or non-finite length keeps 1)."""
+    e = torch.floor(torch.log2(length))
+    ok = torch.isfinite(e) & (e.abs() > _SAFE_EXP)
+    return torch.where(ok, torch.exp2(torch.where(ok, e, torch.zeros_like(e))), torch.ones_like(length))
+
 
 def grid_centres(X: Tensor, M: int) -> Tensor:
     """Centres on a regular grid over the data's bounding box.
@@ -153,18 +166,40 @@ class RBFBasis(nn.Module):
         kind = centres
         if kind == "auto":
             kind = "grid" if (P <= 2 and is_power) else "kmeans"
-        C = grid_centres(X, M) if kind == "grid" else kmeans_centres(X, M, seed=seed)
+        span = (X.amax(-2) - X.amin(-2)).amax(-1)
+        unit = length_unit(torch.where(span > 0, span, X.abs().amax((-1, -2))))[:, None, None]
+        Z = X / unit  # k-means and the width in units where squares are representable
+        C = grid_centres(Z, M) if kind == "grid" else kmeans_centres(Z, M, seed=seed)
         width = mean_centre_distance(C) * width_scale
         width = torch.where(width > 0, width, torch.ones_like(width))
-        return cls(C, width)
+        return cls(C * unit, width * unit[:, 0, 0])
 
     def forward(self, X: Tensor) -> Tensor:
         """Features ``(B, N, M)`` of states ``X (B, N, P)``; rows sum to one."""
         if self.num_basis == 1:
             return X.new_ones(*X.shape[:-1], 1)
-        d2 = torch.cdist(X, self.centres).square()  # (B, N, M)
+        unit = length_unit(self.width)[:, None, None]
+        d2 = torch.cdist(X / unit, self.centres / unit).square()  # (B, N, M)
         # Softmax = normalised Gaussians, without underflow far from every centre.
-        return torch.softmax(-d2 / (2 * self.width[:, None, None] ** 2), dim=-1)
+        beta = torch.softmax(-d2 / (2 * (self.width[:, None, None] / unit) ** 2), dim=-1)
+        bad = ~torch.isfinite(beta).all(-1)
+        if bool(bad.any()):  # so far away that d2 overflowed for every centre
+            b, n = bad.nonzero(as_tuple=True)
+            beta = beta.clone()
+            beta[b, n] = self._far(X[b, n], b)
+        return beta
+
+    def _far(self, x: Tensor, b: Tensor) -> Tensor:
+        """Features of points ``x (K, P)`` of problems ``b (K,)`` whose squared distances
+        overflow: softmax logits relative to the nearest centre,
+        ``-(d_m - d_min)(d_m + d_min) / (2 sigma^2)``, from overflow-free distances."""
+        diff = x[:, None, :] - self.centres[b]  # (K, M, P)
+        big = diff.abs().amax(-1, keepdim=True)
+        d = big[..., 0] * torch.where(big > 0, diff / big, torch.zeros_like(diff)).square().sum(-1).sqrt()
+        d_min = d.amin(-1, keepdim=True)
+        w = self.width[b][:, None]
+        near, far = (d - d_min) / w, (d + d_min) / w
+        return torch.softmax(torch.where(near == 0, torch.zeros_like(d), -0.5 * near * far), dim=-1)
 
     def extra_repr(self) -> str:
         B, M, P = self.centres.shape

@@ -313,6 +313,7 @@ def lbfgs(
         with torch.no_grad():
             c_prev = float(sub.cost(W))
         hist.append(c_prev)
+        best = W.detach().clone()  # returned: the iterate of the lowest finite cost
         for _ in range(rounds):
             if not math.isfinite(c_prev) or c_prev <= 0:
                 break
@@ -338,13 +339,15 @@ def lbfgs(
             with torch.no_grad():
                 c = float(sub.cost(W))
             hist.append(c)
-            if not math.isfinite(c):
+            if not math.isfinite(c):  # e.g. a float32 line search that overflowed
                 break
             rel = (c_prev - c) / max(c_prev, 1e-300)
+            if c <= c_prev:
+                best.copy_(W.detach())
             c_prev = min(c, c_prev)
             if rel <= ftol:
                 break
-        out[b] = W.detach()[0]
+        out[b] = best[0]
         costs.append(c_prev)
         iters.append(n_it)
         history.append(hist)

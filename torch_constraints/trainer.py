@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from .basis import RBFBasis
+from .basis import RBFBasis, length_unit
 from .models import ConstraintModel, NullSpaceComponent, NullSpaceResidual, RowResidual, append_row
 from .solvers import BasisLeastSquares, solve
 from .spherical import angles_to_unit, unit_to_angles
@@ -235,6 +235,8 @@ class Trainer:
         self.progress = progress
         self.writer = writer
         self._trace: list | None = None  # (tag, history) of row solves, while logging
+        self._problems: Tensor | None = None  # the problems of a solve on a subset (for _trace)
+        self._n_problems = 0
         self._label, self._grow_kind = "rows", ""
         self._bars = False  # iteration bars on (the final fits)
 
@@ -288,7 +290,9 @@ class Trainer:
         Tg = torch.stack(targets, 1)  # (B, 1 + Q', N, Q)
         bw = beta * w[..., None]
         G = bw.transpose(1, 2) @ beta
-        reg = 1e-10 * G.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-300)
+        # 1e-10 tr(G), or more where that is below the dtype's resolution (float32)
+        rel = max(1e-10, 10 * torch.finfo(G.dtype).eps)
+        reg = rel * G.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(torch.finfo(G.dtype).tiny)
         G = G + reg[:, None, None] * torch.eye(M, dtype=G.dtype, device=G.device)
         Wt = torch.linalg.solve(G[:, None], bw.transpose(1, 2)[:, None] @ Tg)  # (B, 1+Q', M, Q)
         W_ls = Wt[:, 0]
@@ -453,7 +457,11 @@ class Trainer:
         W, info = solve(prob, W0, self.solver, **self._solve_kw(max_iter, desc))
         if self._trace is not None:
             kind = "constant" if beta.shape[-1] == 1 else "rbf"
-            self._trace.append((f"{self._label}/{kind}", torch.stack(info.history).view(-1, B, C)))
+            hist = torch.stack(info.history).view(-1, B, C)
+            if self._problems is not None:  # a solve on some problems: the others NaN (not logged)
+                full = hist.new_full((hist.shape[0], self._n_problems, C), math.nan)
+                hist = full.index_copy(1, self._problems.to(hist.device), hist)
+            self._trace.append((f"{self._label}/{kind}", hist))
         cost = torch.nan_to_num(info.cost.view(B, C), nan=math.inf)
         if prev.shape[-2]:
             # A fit whose angles fall into the span of the earlier rows makes the new row
@@ -541,6 +549,12 @@ class Trainer:
             E_s = self._row_cost(beta_c, W_t, Uns, Uts, prev, Phi, w)
             drop = E_w[-1] - E_s
             keep = growing & (drop > self.rank_rel_tol * E_w[-1]) & (drop > self.rank_abs_tol * energy)
+            retry = growing & ~keep
+            if self.objective in ("eq8", "eq12") and s == 0 and R > 1 and bool(retry.any()):
+                W_s, W_t, E_s, keep = self._retry_row(
+                    retry.nonzero().squeeze(1), kind, s, W_s, W_t, E_s, keep,
+                    beta_c, Uns, Uts, prev, Phi, R, weight, w, E_w[-1], energy,
+                )  # fmt: skip
             growing = keep
             weights.append(W_s)
             active.append(keep)
@@ -575,6 +589,39 @@ class Trainer:
         val = V[ar, rank] if ev is not None else None
         return {"weights": weights, "active": act, "E": E, "val": val, "V": V}
 
+    def _retry_row(
+        self, idx, kind, s, W_s, W_t, E_s, keep, beta_c, Uns, Uts, prev, Phi, R, weight, w, E_prev, energy
+    ):
+        """A rejected first row of problems ``idx`` once more, fitted by eq. (10) itself:
+        rank 0 (no constraint at all) is claimed only if eq. (10)'s own row does not lower it.
+
+        Eq. (8) (12) hardly tells apart the directions of a row space (Fig. 3a: each costs
+        ~0), and the one it picks may miss ``u_ts``, so that eq. (10) does not fall although
+        the row is real (the arm near a singularity with task-space ``b``: ``u_ts`` along one
+        direction, eq. 10 149.9 -> 149.9 with the eq. 8 row, -> 0.033 along ``u_ts``, Alg. 1).
+        The eq. (10) row is kept if it passes the same rank test; otherwise nothing changes.
+        Only the first row: at later ranks an eq. (10) row also fits the errors of the rows
+        before it and would overestimate the rank.
+        """
+        sub = lambda t: None if t is None else t[idx]  # noqa: E731
+        obj = self.objective
+        self._problems, self.objective = idx, "eq10"
+        self._label = f"rows/{kind}/row{s}/retry_eq10"
+        try:
+            args = (sub(Uns), sub(Uts), sub(prev), sub(Phi))
+            W_new = self._fit_row(beta_c[idx], *args, R, "constant" if kind == "mixed" else kind, sub(weight))
+            W_tn = self._fit_row_rbf(beta_c[idx], *args, W_new, sub(weight)) if kind == "mixed" else W_new
+            E_new = self._row_cost(beta_c[idx], W_tn, *args, w[idx])
+        finally:
+            self.objective, self._problems = obj, None
+        drop = E_prev[idx] - E_new
+        ok = (drop > self.rank_rel_tol * E_prev[idx]) & (drop > self.rank_abs_tol * energy[idx])
+        if not bool(ok.any()):
+            return W_s, W_t, E_s, keep
+        j = idx[ok]
+        W_s, W_t = W_s.index_copy(0, j, W_new[ok]), W_t.index_copy(0, j, W_tn[ok])
+        return W_s, W_t, E_s.index_copy(0, j, E_new[ok]), keep.index_copy(0, j, ok[ok])
+
     def _refine_last_rows(self, weights, kind, active_cols, prevs, beta_c, Uns, Uts, Phi, R, weight):
         """Refit each problem's last kept row by eq. (10), given the rows before it.
 
@@ -591,6 +638,7 @@ class Trainer:
                 if idx.numel() == 0 or prevs[s].shape[-2] == R - 1:
                     continue
                 self._label = f"rows/{self._grow_kind}/row{s}/refine_eq10"
+                self._problems = idx
                 sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
                 W0 = weights[s][idx]
                 M = W0.shape[1]
@@ -607,7 +655,7 @@ class Trainer:
                     )
                 weights[s] = weights[s].index_copy(0, idx, W_new)
         finally:
-            self.objective = obj
+            self.objective, self._problems = obj, None
 
     def _choose_rows(self, beta_c, Uns, Uts, Phi, R, S_max, groups=None):
         """``row_model="auto"``: per problem, the row model of the whole constraint (rank
@@ -635,8 +683,10 @@ class Trainer:
         choice = torch.zeros(B, dtype=torch.long, device=Uns.device)
         e_best = const["val"]
         for code, kind in ((1, "mixed"), (2, "rbf")):
-            if kind == "mixed" and S_max < 2:
-                continue  # one row: mixed is the same as state-dependent
+            if kind == "mixed" and (S_max < 2 or R <= 2):
+                # One row: mixed is state-dependent. R = 2: it can win only at rank 2, where
+                # the rows span everything and every row model gives the same N = 0.
+                continue
             cand = self._grow(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va)
             # Compare at the candidate's rank: a constant constraint that cannot fit a row at
             # all stops early, and its lower rank is no evidence for it.
@@ -754,7 +804,10 @@ class Trainer:
         """
         B, N, Q = U.shape
         sub = self._selection_points(N, U.device)
-        scale = U.square().sum(-1).mean(-1).sqrt()  # (B,), > 0 (checked by the API)
+        # RMS of U, > 0 (checked by the API); taken in a power-of-two unit (exact) where
+        # squares of U would under- or overflow.
+        unit = length_unit(U.abs().amax((-1, -2)))
+        scale = (U / unit[:, None, None]).square().sum(-1).mean(-1).sqrt() * unit
         Un = U / scale[:, None, None]
         log: list = []
 
@@ -800,6 +853,7 @@ class Trainer:
         else:
             choice = torch.full((B,), kinds.index(self.row_model), device=U.device)
         self._trace = [] if self.writer is not None else None
+        self._n_problems = B
         self._bars = True
         try:
             if M_c == 1 and Phi is None and self.objective in ("eq8", "eq10"):
