@@ -76,6 +76,21 @@ def test_batched_runs_log_each_problem(tmp_path):
         assert logged == pytest.approx(finite, rel=1e-6)
 
 
+def test_solves_on_some_problems_are_logged_under_those_problems(tmp_path):
+    """A batch of a rank-1 toy problem and a u = pi one (rank 0): the eq. (10) refit of the
+    last kept row runs for problem 0 only, the eq. (10) retry of a rejected first row
+    (Trainer._retry_row) for problem 1 only; each is logged under its own problem."""
+    d = toy.generate("linear", 100, trials=2, seed=3)
+    U = d.U.clone()
+    U[1] = d.pi[1]  # no task part
+    models = tc.learn_constraints(d.X, U, log_dir=tmp_path, run_name="mixed_ranks", row_model="constant")
+    assert models.ranks.tolist() == [1, 0]
+    scalars = set(events(models.run_dir).Tags()["scalars"])
+    refine = {t.split("/")[0] for t in scalars if "/refine_eq10/" in t}
+    retry = {t.split("/")[0] for t in scalars if "/retry_eq10/" in t}
+    assert refine == {"problem0"} and retry == {"problem1"}
+
+
 def test_evaluate_matches_hand_computed_metrics_and_logs_them(data, tmp_path):
     train, test = data
     model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="ev")

@@ -77,6 +77,11 @@ class BasisLeastSquares:
         for s in range(0, N, n):
             yield slice(s, min(N, s + n))
 
+    @property
+    def _no_ridge(self) -> bool:
+        """A plain zero ridge: the penalty terms are skipped (adding zeros changes nothing)."""
+        return not isinstance(self.ridge, Tensor) and self.ridge == 0
+
     def _penalty(self, W: Tensor) -> tuple[Tensor, Tensor]:
         """Returns ``C W`` and the ridge weights ``(B,)``."""
         ridge = torch.as_tensor(self.ridge, dtype=W.dtype, device=W.device).expand(self.B)
@@ -89,6 +94,8 @@ class BasisLeastSquares:
         for sl in self._chunks():
             r = self._weighted(self.residual(self.beta[:, sl] @ W, sl), sl)
             total = total + 0.5 * r.square().sum((-1, -2))
+        if self._no_ridge:
+            return total
         CW, ridge = self._penalty(W)
         return total + 0.5 * ridge * CW.square().sum((-1, -2))
 
@@ -123,6 +130,8 @@ class BasisLeastSquares:
                     T = (beta[..., :, None, None] * GtG[..., None, :, :]).flatten(2)
                     H += (T.transpose(1, 2) @ beta).view(B, M, K, K, M).permute(0, 1, 2, 4, 3)
         H = H.reshape(B, M * K, M * K)
+        if self._no_ridge:
+            return cost, g.reshape(B, M * K), H
         CW, ridge = self._penalty(W)
         cost = cost + 0.5 * ridge * CW.square().sum((-1, -2))
         g = g + ridge[:, None, None] * CW
@@ -224,13 +233,17 @@ def levenberg_marquardt(
         if idx.numel() == 0:
             break
         bar.update(idx.numel())
-        # Work on the unconverged problems only (they are independent).
-        if idx.numel() == B:
+        # Work on the unconverged problems only (they are independent); while all are
+        # active, on the full tensors (no gathers and scatters).
+        full = idx.numel() == B
+        if full:
             sub, sub_idx = problem, None
-        elif sub_idx is None or not torch.equal(sub_idx, idx):
-            sub, sub_idx = problem.subset(idx), idx
-        wa, ga, Ha, ca = w[idx], g[idx], H[idx], cost[idx]
-        mua, nua, sca = mu[idx], nu[idx], scale[idx]
+            wa, ga, Ha, ca, mua, nua, sca = w, g, H, cost, mu, nu, scale
+        else:
+            if sub_idx is None or not torch.equal(sub_idx, idx):
+                sub, sub_idx = problem.subset(idx), idx
+            wa, ga, Ha, ca = w[idx], g[idx], H[idx], cost[idx]
+            mua, nua, sca = mu[idx], nu[idx], scale[idx]
         Lc, info = torch.linalg.cholesky_ex(Ha + torch.diag_embed(mua[:, None] * sca))
         ok = info == 0
         step = torch.cholesky_solve(-ga[..., None], Lc).squeeze(-1)
@@ -241,25 +254,36 @@ def levenberg_marquardt(
         actual = ca - c_new
         rho = actual / pred.clamp_min(tiny)
         acc = ok & torch.isfinite(c_new) & (actual > 0) & (pred > 0)
-        iters[idx] += 1
         a1 = acc[:, None]
-        w[idx] = torch.where(a1, w_new, wa)
-        cost[idx] = torch.where(acc, c_new, ca)
-        g[idx] = torch.where(a1, g_new, ga)
-        H[idx] = torch.where(acc[:, None, None], H_new, Ha)
-        scale[idx] = torch.where(a1, torch.maximum(sca, H_new.diagonal(dim1=-2, dim2=-1)), sca)
         shrink = torch.clamp(1 - (2 * rho - 1) ** 3, min=1.0 / 3.0)
-        mu[idx] = torch.where(acc, mua * shrink, mua * nua)
-        nu[idx] = torch.where(acc, torch.full_like(nua, 2.0), nua * 2)
-        wn = w[idx].norm(dim=-1)
+        new = (
+            torch.where(a1, w_new, wa),
+            torch.where(acc, c_new, ca),
+            torch.where(a1, g_new, ga),
+            torch.where(acc[:, None, None], H_new, Ha),
+            torch.where(a1, torch.maximum(sca, H_new.diagonal(dim1=-2, dim2=-1)), sca),
+            torch.where(acc, mua * shrink, mua * nua),
+            torch.where(acc, torch.full_like(nua, 2.0), nua * 2),
+        )
+        if full:
+            w, cost, g, H, scale, mu, nu = new
+            iters += 1
+        else:
+            for dst, val in zip((w, cost, g, H, scale, mu, nu), new, strict=True):
+                dst[idx] = val
+            iters[idx] += 1
+        wn, cn, gn, mun = new[0].norm(dim=-1), new[1], new[2], new[5]
         small_red = acc & (actual <= ftol * ca) & (pred <= ftol * ca)
         small_step = step.norm(dim=-1) <= xtol * (wn + xtol)
-        small_grad = g[idx].abs().amax(-1) <= gtol * (1 + cost[idx])
-        exact = cost[idx] <= floor[idx]
-        stuck = mu[idx] > 1e30
+        small_grad = gn.abs().amax(-1) <= gtol * (1 + cn)
+        exact = cn <= (floor if full else floor[idx])
+        stuck = mun > 1e30
         done = small_red | small_step | small_grad | exact | stuck
-        converged[idx] = done & ~stuck
-        active[idx] = ~done
+        if full:
+            converged, active = done & ~stuck, ~done
+        else:
+            converged[idx] = done & ~stuck
+            active[idx] = ~done
         history.append(cost.clone())
     bar.close()
     return w.view(B, M, K), SolveInfo(cost, iters, converged, history)
