@@ -523,7 +523,12 @@ def _check_shapes(state: dict) -> None:
     """The parts of a file state fit together: ``(B, M, P)`` centres, ``(B,)`` widths, rows
     ``(B, M, R - 1)``, ``active (B, S)``, u_ns weights ``(B, M_ns, Q)`` with ``Q = R`` for
     Alg. 2 (``ValueError`` naming the part)."""
-    c = state["cm"]
+    c, n = state["cm"], state["ns"]
+    for name, part in (("cm", c), ("ns", n)):
+        if not (isinstance(part, dict) or (name == "ns" and part is None)):
+            raise ValueError(f"its {name!r} entry must be a dict, got {type(part).__name__}")
+    if not isinstance(c["weights"], (list, tuple)):
+        raise ValueError(f"its row weights must be a list, got {type(c['weights']).__name__}")
     shape = lambda t: tuple(t.shape) if isinstance(t, Tensor) else type(t).__name__  # noqa: E731
     C = c["centres"]
     if not isinstance(C, Tensor) or C.ndim != 3:
@@ -536,7 +541,6 @@ def _check_shapes(state: dict) -> None:
         raise ValueError(f"row_dim must be a positive int, got {c['row_dim']!r}")
     parts = [("constraint width", c["width"], (B,)), ("active", c["active"], (B, len(c["weights"])))]
     parts += [(f"row {s} weights", W, (B, M, R - 1)) for s, W in enumerate(c["weights"])]
-    n = state["ns"]
     if n is not None:
         W = n["weight"]
         M_ns = W.shape[1] if isinstance(W, Tensor) and W.ndim == 3 else -1
