@@ -115,6 +115,40 @@ def test_far_points_do_not_underflow():
     assert torch.allclose(beta.sum(-1), torch.ones(1, 2, dtype=DT))
 
 
+def test_points_so_far_that_squares_overflow_go_to_the_nearest_centre():
+    """Squared distances overflow (1e200): features finite, summing to one, never heavier on a
+    farther centre (there the centres are equidistant to float64 precision: uniform); the
+    overflow-free path agrees with the plain formula where both work (1e3)."""
+    X = _data(1, 30, 2, seed=6)
+    basis = RBFBasis.fit(X, 16, centres="grid")
+    C = basis.centres[0]
+    for far in (torch.tensor([1e200, -3e199], dtype=DT), torch.tensor([-2e190, 7e189], dtype=DT)):
+        beta = basis(far[None, None])[0, 0]
+        assert bool(torch.isfinite(beta).all()) and float(beta.sum()) == pytest.approx(1.0, abs=1e-12)
+        d = (far - C).norm(dim=-1)  # vector_norm scales: no overflow
+        order = d.argsort(stable=True)
+        assert bool((beta[order][1:] <= beta[order][:-1] * (1 + 1e-12)).all())
+    pts = torch.tensor([[1e3, -1e3], [7.0, 2.0]], dtype=DT)
+    b = torch.zeros_like(pts[:, 0], dtype=torch.long)
+    assert torch.allclose(basis._far(pts, b), basis(pts[None])[0], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("scale", [2.0**-600, 2.0**-70, 1e-30, 1e60, 2.0**300])
+def test_tiny_and_huge_lengths_measured_in_a_power_of_two_unit(scale):
+    """Outside [2^-40, 2^40] the basis works in a power-of-two unit: centres and width scale
+    with the data and the features are those of the unscaled data (bitwise for powers of
+    two)."""
+    X = _data(1, 40, 2, seed=3)
+    ref = RBFBasis.fit(X, 9, centres="kmeans")
+    basis = RBFBasis.fit(X * scale, 9, centres="kmeans")
+    beta, want = basis(X * scale), ref(X)
+    if math.log2(scale).is_integer():
+        assert torch.equal(beta, want)
+        assert torch.equal(basis.width, ref.width * scale)
+    else:
+        assert torch.allclose(beta, want, rtol=0, atol=1e-9)
+
+
 def test_buffers_in_state_dict_and_follow_to():
     X = _data(1, 40, 2, seed=7)
     basis = RBFBasis.fit(X, 16)

@@ -513,7 +513,8 @@ class Trainer:
         ``rank_rel_tol`` of its current value and ``rank_abs_tol`` of ``sum ||u||^2``: a
         relative test is scale-free, and the absolute floor stops rows that only fit round-off
         once eq. (10) is ~0 (u = A^+ b exactly). With ``objective="eq8"`` the last kept row is
-        then refitted by eq. (10) (see :meth:`_refine_last_rows`).
+        then refitted by eq. (10) (see :meth:`_refine_last_rows`), and a rejected first row is
+        tried once more as fitted by eq. (10) before rank 0 is claimed (:meth:`_retry_row`).
 
         Returns a dict: ``weights`` (per row ``(B, M, R-1)``), ``active`` ``(B, S)``, ``E``
         (eq. 10 at ranks ``0..S``, ``(B, S+1)``, all points) and ``val`` (eq. 10 of the kept
