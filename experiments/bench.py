@@ -29,6 +29,23 @@ from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import PlanarArm
 
 
+def machine_probe() -> tuple[float, float]:
+    """How fast this machine is right now, library-independent: dense float64 GFLOP/s (batched
+    32x150 @ 150x32 products, the size of a step-1 Gauss-Newton matrix) and microseconds per
+    small torch op (Python dispatch). Shared machines drift 2x within an hour: the probe,
+    taken before and after, says how to read the other figures."""
+    A = torch.rand(400, 32, 150, dtype=torch.float64)
+    with Timer() as t:
+        for _ in range(20):
+            A @ A.transpose(1, 2)
+    gflops = 20 * 400 * 2 * 32 * 32 * 150 / t.seconds / 1e9
+    x = torch.rand(16, dtype=torch.float64)
+    with Timer() as t:
+        for _ in range(20000):
+            x = x * 1.0
+    return gflops, t.seconds / 20000 * 1e6
+
+
 def table2_trial(selection: str = "xz") -> dict[str, float]:
     """Seconds of one Table II trial (settings of experiments/table2.py), per stage."""
     arm = PlanarArm()
@@ -147,6 +164,8 @@ def main(argv=None) -> None:
         return
     dev = args.device
     warm_up()
+    probe0 = machine_probe()
+    print(f"machine probe: {probe0[0]:.1f} GFLOP/s, {probe0[1]:.1f} us per small op")
     lines = []
     singles = {}
     for policy in toy.POLICIES:
@@ -237,6 +256,13 @@ all points). Each N in a fresh process; peak RSS of that process (data included)
 
 {chr(10).join(slines)}
 """
+    probe1 = machine_probe()
+    text += (
+        "\nMachine probe (`machine_probe`, library-independent: float64 GFLOP/s of step-1-sized "
+        "batched products, µs per small torch op; these shared machines drift 2× within an hour): "
+        f"{probe0[0]:.1f} GFLOP/s, {probe0[1]:.1f} µs before the runs; "
+        f"{probe1[0]:.1f} GFLOP/s, {probe1[1]:.1f} µs after.\n"
+    )
     write(args.out, text)
 
 
