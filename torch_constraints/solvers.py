@@ -120,7 +120,10 @@ class BasisLeastSquares:
                 cost += 0.5 * r.square().sum((-1, -2))
                 g += torch.einsum("bnm,bnk->bmk", beta, torch.einsum("bnlk,bnl->bnk", G, r))
                 L = G.shape[-2]
-                if L <= K:
+                if L == 1:  # eq. (6): the same products, in a faster memory order
+                    J = (beta[..., :, None] * G[:, :, 0, None, :]).reshape(B, -1, M * K)
+                    H += (J.transpose(1, 2) @ J).view(B, M, K, M, K)
+                elif L <= K:
                     # Form the chunk's Jacobian rows (L*M*K per point) and take J^T J.
                     J = (G[..., :, None, :] * beta[..., None, :, None]).reshape(B, -1, M * K)
                     H += (J.transpose(1, 2) @ J).view(B, M, K, M, K)
