@@ -79,7 +79,7 @@ def test_batched_runs_log_each_problem(tmp_path):
 def test_solves_on_some_problems_are_logged_under_those_problems(tmp_path):
     """A batch of a rank-1 toy problem and a u = pi one (rank 0): the eq. (10) refit of the
     last kept row runs for problem 0 only, the eq. (10) retry of a rejected first row
-    (Trainer._retry_row) for problem 1 only; each is logged under its own problem."""
+    (Trainer._retry_first_row) for problem 1 only; each is logged under its own problem."""
     d = toy.generate("linear", 100, trials=2, seed=3)
     U = d.U.clone()
     U[1] = d.pi[1]  # no task part

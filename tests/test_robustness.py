@@ -1149,7 +1149,7 @@ def test_arm_near_singularity_task_space_b(arm):
     """Near-singular arm with task-space b (|u_ts| up to ~25, u_ns only ~0.1 % of the energy)
     and the true u_ns given, Alg. 1: rank 2 and the null space. The eq. (8) row of rank 1 is
     any direction of the row space and missed u_ts (eq. 10: 149.9 -> 149.9, rank 0) until a
-    rejected row is retried by eq. (10) itself (Trainer._retry_row: 149.9 -> 0.033)."""
+    rejected row is retried by eq. (10) itself (Trainer._retry_first_row: 149.9 -> 0.033)."""
     m, err = _near_singular_task_space(arm, 1)
     assert m.rank == 2
     assert err < 0.1

@@ -535,20 +535,19 @@ def _check_shapes(state: dict) -> None:
         raise ValueError(f"constraint centres must have shape (B, M, P), got {shape(C)}")
     B, M, P = C.shape
     R = c["row_dim"]
-    if isinstance(R, Tensor):
-        R = R.item() if R.numel() == 1 and not R.dtype.is_floating_point and R.dtype != torch.bool else None
-    if not isinstance(R, int) or isinstance(R, bool) or R < 1:
-        raise ValueError(f"row_dim must be a positive int, got {c['row_dim']!r}")
+    if type(R) is not int or R < 1:  # save() writes a plain int
+        raise ValueError(f"row_dim must be a positive int, got {R!r}")
     parts = [("constraint width", c["width"], (B,)), ("active", c["active"], (B, len(c["weights"])))]
     parts += [(f"row {s} weights", W, (B, M, R - 1)) for s, W in enumerate(c["weights"])]
     if n is not None:
         W = n["weight"]
-        M_ns = W.shape[1] if isinstance(W, Tensor) and W.ndim == 3 else -1
-        Q = R if not state["has_features"] else (W.shape[-1] if M_ns >= 0 else -1)
+        if not isinstance(W, Tensor) or W.ndim != 3:
+            raise ValueError(f"u_ns weights must have shape (B, M, Q), got {shape(W)}")
+        M_ns, Q = W.shape[1], W.shape[2] if state["has_features"] else R
         parts += [("u_ns weights", W, (B, M_ns, Q)), ("u_ns centres", n["centres"], (B, M_ns, P))]
         parts += [("u_ns width", n["width"], (B,)), ("u_ns scale", n["scale"], (B,))]
     for name, t, want in parts:
-        if not isinstance(t, Tensor) or tuple(t.shape) != want or -1 in want:
+        if not isinstance(t, Tensor) or tuple(t.shape) != want:
             raise ValueError(f"{name} must have shape {want}, got {shape(t)}")
 
 

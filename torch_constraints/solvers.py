@@ -241,12 +241,10 @@ def levenberg_marquardt(
         full = idx.numel() == B
         if full:
             sub, sub_idx = problem, None
-            wa, ga, Ha, ca, mua, nua, sca = w, g, H, cost, mu, nu, scale
-        else:
-            if sub_idx is None or not torch.equal(sub_idx, idx):
-                sub, sub_idx = problem.subset(idx), idx
-            wa, ga, Ha, ca = w[idx], g[idx], H[idx], cost[idx]
-            mua, nua, sca = mu[idx], nu[idx], scale[idx]
+        elif sub_idx is None or not torch.equal(sub_idx, idx):
+            sub, sub_idx = problem.subset(idx), idx
+        take = (lambda t: t) if full else (lambda t, i=idx: t[i])  # noqa: E731
+        wa, ga, Ha, ca, mua, nua, sca = map(take, (w, g, H, cost, mu, nu, scale))
         Lc, info = torch.linalg.cholesky_ex(Ha + torch.diag_embed(mua[:, None] * sca))
         ok = info == 0
         step = torch.cholesky_solve(-ga[..., None], Lc).squeeze(-1)
@@ -279,7 +277,7 @@ def levenberg_marquardt(
         small_red = acc & (actual <= ftol * ca) & (pred <= ftol * ca)
         small_step = step.norm(dim=-1) <= xtol * (wn + xtol)
         small_grad = gn.abs().amax(-1) <= gtol * (1 + cn)
-        exact = cn <= (floor if full else floor[idx])
+        exact = cn <= take(floor)
         stuck = mun > 1e30
         done = small_red | small_step | small_grad | exact | stuck
         if full:

@@ -514,7 +514,7 @@ class Trainer:
         relative test is scale-free, and the absolute floor stops rows that only fit round-off
         once eq. (10) is ~0 (u = A^+ b exactly). With ``objective="eq8"`` the last kept row is
         then refitted by eq. (10) (see :meth:`_refine_last_rows`), and a rejected first row is
-        tried once more as fitted by eq. (10) before rank 0 is claimed (:meth:`_retry_row`).
+        tried once more as fitted by eq. (10) before rank 0 is claimed (:meth:`_retry_first_row`).
 
         Returns a dict: ``weights`` (per row ``(B, M, R-1)``), ``active`` ``(B, S)``, ``E``
         (eq. 10 at ranks ``0..S``, ``(B, S+1)``, all points) and ``val`` (eq. 10 of the kept
@@ -548,14 +548,14 @@ class Trainer:
                 W_t = self._fit_row_rbf(beta_c, Uns, Uts, prev, Phi, W_s, weight)
             rbf_rows.append(W_t)
             E_s = self._row_cost(beta_c, W_t, Uns, Uts, prev, Phi, w)
-            drop = E_w[-1] - E_s
-            keep = growing & (drop > self.rank_rel_tol * E_w[-1]) & (drop > self.rank_abs_tol * energy)
-            retry = growing & ~keep
-            if self.objective in ("eq8", "eq12") and s == 0 and R > 1 and bool(retry.any()):
-                W_s, W_t, E_s, keep = self._retry_row(
-                    retry.nonzero().squeeze(1), kind, s, W_s, W_t, E_s, keep,
-                    beta_c, Uns, Uts, prev, Phi, R, weight, w, E_w[-1], energy,
-                )  # fmt: skip
+            keep = growing & self._lowers(E_w[-1], E_s, energy)
+            retry = (growing & ~keep).nonzero().squeeze(1)
+            if self.objective in ("eq8", "eq12") and s == 0 and R > 1 and retry.numel():
+                W_r, W_tr, E_r = self._retry_first_row(retry, kind, beta_c, Uns, Uts, Phi, R, weight, w)
+                ok = self._lowers(E_w[-1][retry], E_r, energy[retry])
+                j = retry[ok]
+                W_s, W_t = W_s.index_copy(0, j, W_r[ok]), W_t.index_copy(0, j, W_tr[ok])
+                E_s, keep = E_s.index_copy(0, j, E_r[ok]), keep.index_copy(0, j, ok[ok])
             growing = keep
             weights.append(W_s)
             active.append(keep)
@@ -590,38 +590,36 @@ class Trainer:
         val = V[ar, rank] if ev is not None else None
         return {"weights": weights, "active": act, "E": E, "val": val, "V": V}
 
-    def _retry_row(
-        self, idx, kind, s, W_s, W_t, E_s, keep, beta_c, Uns, Uts, prev, Phi, R, weight, w, E_prev, energy
-    ):
-        """A rejected first row of problems ``idx`` once more, fitted by eq. (10) itself:
-        rank 0 (no constraint at all) is claimed only if eq. (10)'s own row does not lower it.
+    def _lowers(self, E_prev: Tensor, E_new: Tensor, energy: Tensor) -> Tensor:
+        """The rank test of a new row: eq. (10) falls by more than ``rank_rel_tol`` of its
+        value and ``rank_abs_tol`` of ``sum ||u||^2`` (see :meth:`_grow`)."""
+        drop = E_prev - E_new
+        return (drop > self.rank_rel_tol * E_prev) & (drop > self.rank_abs_tol * energy)
+
+    def _retry_first_row(self, idx, kind, beta_c, Uns, Uts, Phi, R, weight, w):
+        """The first row of problems ``idx`` fitted by eq. (10) itself, for those whose eq. (8)
+        (12) row was rejected: rank 0 (no constraint at all) is claimed only if this row does
+        not pass the rank test either. Returns its weights (fitted, and as used for the
+        test: the RBF refit for "mixed") and eq. (10) ``(len(idx),)``.
 
         Eq. (8) (12) hardly tells apart the directions of a row space (Fig. 3a: each costs
         ~0), and the one it picks may miss ``u_ts``, so that eq. (10) does not fall although
         the row is real (the arm near a singularity with task-space ``b``: ``u_ts`` along one
         direction, eq. 10 149.9 -> 149.9 with the eq. 8 row, -> 0.033 along ``u_ts``, Alg. 1).
-        The eq. (10) row is kept if it passes the same rank test; otherwise nothing changes.
         Only the first row: at later ranks an eq. (10) row also fits the errors of the rows
         before it and would overestimate the rank.
         """
         sub = lambda t: None if t is None else t[idx]  # noqa: E731
         obj = self.objective
         self._problems, self.objective = idx, "eq10"
-        self._label = f"rows/{kind}/row{s}/retry_eq10"
+        self._label = f"rows/{kind}/row0/retry_eq10"
         try:
-            args = (sub(Uns), sub(Uts), sub(prev), sub(Phi))
-            W_new = self._fit_row(beta_c[idx], *args, R, "constant" if kind == "mixed" else kind, sub(weight))
-            W_tn = self._fit_row_rbf(beta_c[idx], *args, W_new, sub(weight)) if kind == "mixed" else W_new
-            E_new = self._row_cost(beta_c[idx], W_tn, *args, w[idx])
+            args = (sub(Uns), sub(Uts), Uns.new_zeros(idx.numel(), Uns.shape[1], 0, R), sub(Phi))
+            W = self._fit_row(beta_c[idx], *args, R, "constant" if kind == "mixed" else kind, sub(weight))
+            W_t = self._fit_row_rbf(beta_c[idx], *args, W, sub(weight)) if kind == "mixed" else W
+            return W, W_t, self._row_cost(beta_c[idx], W_t, *args, w[idx])
         finally:
             self.objective, self._problems = obj, None
-        drop = E_prev[idx] - E_new
-        ok = (drop > self.rank_rel_tol * E_prev[idx]) & (drop > self.rank_abs_tol * energy[idx])
-        if not bool(ok.any()):
-            return W_s, W_t, E_s, keep
-        j = idx[ok]
-        W_s, W_t = W_s.index_copy(0, j, W_new[ok]), W_t.index_copy(0, j, W_tn[ok])
-        return W_s, W_t, E_s.index_copy(0, j, E_new[ok]), keep.index_copy(0, j, ok[ok])
 
     def _refine_last_rows(self, weights, kind, active_cols, prevs, beta_c, Uns, Uts, Phi, R, weight):
         """Refit each problem's last kept row by eq. (10), given the rows before it.
@@ -721,8 +719,7 @@ class Trainer:
         weights, active = [], []
         for s in range(S_max):
             E_s = E[-1] + vals[:, s]
-            drop = E[-1] - E_s
-            keep = growing & (drop > self.rank_rel_tol * E[-1]) & (drop > self.rank_abs_tol * energy)
+            keep = growing & self._lowers(E[-1], E_s, energy)
             growing = keep
             weights.append(unit_to_angles(vecs[..., s])[:, None, :])  # v_s is orthogonal to v_<s
             active.append(keep)
