@@ -716,27 +716,35 @@ from torch_constraints.systems.ar10 import DEFAULT_URDF, JOINTS, AR10Hand
                 ax.plot(p[:, 0], p[:, 1], ls, marker="o", ms=2, lw=2 if k < 3 else 1, color=color if k < 3 else "0.8")
 
         r = hand.remote
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), gridspec_kw={"width_ratios": [1, 1.6]})
-        for ax, view, (a, b) in ((axes[0], "face", (0, 2)), (axes[1], "side", (2, 1))):
-            if view == "face":
-                ax.add_patch(Rectangle((r.x[0] * 1e3, r.z[0] * 1e3), (r.x[1] - r.x[0]) * 1e3, (r.z[1] - r.z[0]) * 1e3, fc="0.93", ec="0.5"))
-            else:
-                ax.add_patch(Rectangle((r.z[0] * 1e3, r.face_y * 1e3), (r.z[1] - r.z[0]) * 1e3, r.thickness * 1e3, fc="0.93", ec="0.5"))
-            for name, c in r.buttons.items():
-                ax.plot(c[a] * 1e3, c[b] * 1e3, "s", ms=8, mec="k", color="tab:orange" if name == "up" else "tab:blue", zorder=5)
-            hand_lines(ax, roll["true"][0, 0], [a, b], "0.6")
-            hand_lines(ax, roll["true"][0, -1], [a, b], "k", others=False)
-            hand_lines(ax, roll["learnt"][0, -1], [a, b], "tab:red", "--", others=False)
+        face = ((r.x[0], r.z[0]), r.x[1] - r.x[0], r.z[1] - r.z[0])  # the remote, face and side view
+        side = ((r.z[0], r.face_y), r.z[1] - r.z[0], r.thickness)
+
+        def hand_views(learnt, title):
+            # Face and side views: the remote, its buttons, the start posture of rollout 0 and its
+            # end under the true and the `learnt` rollout; yields (ax, coordinate pair) to draw on.
+            fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), gridspec_kw={"width_ratios": [1, 1.6]})
+            for ax, view, (a, b) in ((axes[0], "face", (0, 2)), (axes[1], "side", (2, 1))):
+                (x0, y0), w, h = face if view == "face" else side
+                ax.add_patch(Rectangle((x0 * 1e3, y0 * 1e3), w * 1e3, h * 1e3, fc="0.93", ec="0.5"))
+                for name, c in r.buttons.items():
+                    color = "tab:orange" if name == "up" else "tab:blue"
+                    ax.plot(c[a] * 1e3, c[b] * 1e3, "s", ms=8, mec="k", color=color, zorder=5)
+                hand_lines(ax, roll["true"][0, 0], [a, b], "0.6")
+                hand_lines(ax, roll["true"][0, -1], [a, b], "k", others=False)
+                hand_lines(ax, roll[learnt][0, -1], [a, b], "tab:red", "--", others=False)
+                yield ax, (a, b)
+                ax.set(aspect="equal", title=f"{view} view: {title}")
+                ax.grid(alpha=0.3)
+            axes[0].set(xlabel="x (mm, across the palm)", ylabel="z (mm, along the fingers)", xlim=(-100, 35), ylim=(-5, 235))
+            axes[1].set(xlabel="z (mm)", ylabel="y (mm, palm normal)", xlim=(-5, 235), ylim=(100, -8))
+            axes[0].legend(fontsize=7, loc="lower left")
+            fig.tight_layout()
+
+        for ax, (a, b) in hand_views("learnt", "press ▲ (orange); ▼ blue"):
             for i in range(8):  # thumb-tip paths of 8 rollouts
                 for k, c, ls in (("true", "k", "-"), ("learnt", "tab:red", "--")):
                     ax.plot(tips[k][i, :, a] * 1e3, tips[k][i, :, b] * 1e3, ls, color=c, lw=1,
                             label=f"thumb tip, {k}" if i == 0 else None)
-            ax.set(aspect="equal", title=f"{view} view: press ▲ (orange); ▼ blue")
-            ax.grid(alpha=0.3)
-        axes[0].set(xlabel="x (mm, across the palm)", ylabel="z (mm, along the fingers)", xlim=(-100, 35), ylim=(-5, 235))
-        axes[1].set(xlabel="z (mm)", ylabel="y (mm, palm normal)", xlim=(-5, 235), ylim=(100, -8))
-        axes[0].legend(fontsize=7, loc="lower left")
-        fig.tight_layout()
         """
     ),
     md(
@@ -791,30 +799,13 @@ from torch_constraints.systems.ar10 import DEFAULT_URDF, JOINTS, AR10Hand
     ),
     code(
         """
-        fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), gridspec_kw={"width_ratios": [1, 1.6]})
-        face = ((r.x[0], r.z[0]), r.x[1] - r.x[0], r.z[1] - r.z[0])  # the remote, face and side view
-        side = ((r.z[0], r.face_y), r.z[1] - r.z[0], r.thickness)
-        for ax, view, (a, b) in ((axes[0], "face", (0, 2)), (axes[1], "side", (2, 1))):
-            (x0, y0), w, h = face if view == "face" else side
-            ax.add_patch(Rectangle((x0 * 1e3, y0 * 1e3), w * 1e3, h * 1e3, fc="0.93", ec="0.5"))
-            for name, c in r.buttons.items():
-                color = "tab:orange" if name == "up" else "tab:blue"
-                ax.plot(c[a] * 1e3, c[b] * 1e3, "s", ms=8, mec="k", color=color, zorder=5)
-            hand_lines(ax, roll["true"][0, 0], [a, b], "0.6")
-            hand_lines(ax, roll["true"][0, -1], [a, b], "k", others=False)
-            hand_lines(ax, roll["learnt + π̃"][0, -1], [a, b], "tab:red", "--", others=False)
+        for ax, (a, b) in hand_views("learnt + π̃", "press ▲ with π̃ learnt too"):
             for i in range(8):  # thumb- and middle-tip paths of 8 rollouts
                 for k, c, ls in (("true", "k", "-"), ("learnt + π̃", "tab:red", "--")):
                     for s in (slice(0, 3), slice(3, 6)):
                         lab = f"tips, {'true A, N, π' if k == 'true' else 'learnt Ñ and π̃'}"
                         p = tips[k][i, :, s] * 1e3
                         ax.plot(p[:, a], p[:, b], ls, color=c, lw=1, label=lab if i + s.start == 0 else None)
-            ax.set(aspect="equal", title=f"{view} view: press ▲ with π̃ learnt too")
-            ax.grid(alpha=0.3)
-        axes[0].set(xlabel="x (mm)", ylabel="z (mm)", xlim=(-100, 35), ylim=(-5, 235))
-        axes[1].set(xlabel="z (mm)", ylabel="y (mm, palm normal)", xlim=(-5, 235), ylim=(100, -8))
-        axes[0].legend(fontsize=7, loc="lower left")
-        fig.tight_layout()
         """
     ),
     md(
@@ -1031,7 +1022,11 @@ def make(cells) -> nbformat.NotebookNode:
     nb = new_notebook(cells=cells)
     for i, cell in enumerate(nb.cells):  # stable ids: rebuilding changes only outputs
         cell.id = f"cell-{i:02d}"
-    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3 (ipykernel)", "language": "python"}
+    nb.metadata["kernelspec"] = {
+        "name": "python3",
+        "display_name": "Python 3 (ipykernel)",
+        "language": "python",
+    }
     nb.metadata["language_info"] = {"name": "python"}
     return nb
 
@@ -1042,7 +1037,11 @@ def execute(nb: nbformat.NotebookNode, cwd: Path, timeout: int = 300) -> float:
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     client = NotebookClient(
-        nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}, record_timing=False
+        nb,
+        timeout=timeout,
+        kernel_name="python3",
+        resources={"metadata": {"path": str(cwd)}},
+        record_timing=False,
     )
     t0 = time.perf_counter()
     client.execute()
