@@ -89,6 +89,13 @@ def test_solves_on_some_problems_are_logged_under_those_problems(tmp_path):
     refine = {t.split("/")[0] for t in scalars if "/refine_eq10/" in t}
     retry = {t.split("/")[0] for t in scalars if "/retry_eq10/" in t}
     assert refine == {"problem0"} and retry == {"problem1"}
+    # above select_points the kept rows are polished on all points: problem 0 only
+    models = tc.learn_constraints(
+        d.X, U, log_dir=tmp_path, run_name="polish", row_model="constant", select_points=60
+    )
+    assert models.ranks.tolist() == [1, 0]
+    scalars = set(events(models.run_dir).Tags()["scalars"])
+    assert {t.split("/")[0] for t in scalars if "/polish/" in t} == {"problem0"}
 
 
 def test_evaluate_matches_hand_computed_metrics_and_logs_them(data, tmp_path):

@@ -6,6 +6,8 @@ included) is one batched solve.
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -590,6 +592,17 @@ class Trainer:
         val = V[ar, rank] if ev is not None else None
         return {"weights": weights, "active": act, "E": E, "val": val, "V": V}
 
+    @contextlib.contextmanager
+    def _solving(self, problems: Tensor | None, objective: str):
+        """Row solves on some ``problems`` (their indices; ``None``: all) by ``objective``,
+        until the block ends: the traced histories are logged under those problems."""
+        saved = self._problems, self.objective
+        self._problems, self.objective = problems, objective
+        try:
+            yield
+        finally:
+            self._problems, self.objective = saved
+
     def _lowers(self, E_prev: Tensor, E_new: Tensor, energy: Tensor) -> Tensor:
         """The rank test of a new row: eq. (10) falls by more than ``rank_rel_tol`` of its
         value and ``rank_abs_tol`` of ``sum ||u||^2`` (see :meth:`_grow`)."""
@@ -610,16 +623,12 @@ class Trainer:
         before it and would overestimate the rank.
         """
         sub = lambda t: None if t is None else t[idx]  # noqa: E731
-        obj = self.objective
-        self._problems, self.objective = idx, "eq10"
         self._label = f"rows/{kind}/row0/retry_eq10"
-        try:
+        with self._solving(idx, "eq10"):
             args = (sub(Uns), sub(Uts), Uns.new_zeros(idx.numel(), Uns.shape[1], 0, R), sub(Phi))
             W = self._fit_row(beta_c[idx], *args, R, "constant" if kind == "mixed" else kind, sub(weight))
             W_t = self._fit_row_rbf(beta_c[idx], *args, W, sub(weight)) if kind == "mixed" else W
             return W, W_t, self._row_cost(beta_c[idx], W_t, *args, w[idx])
-        finally:
-            self.objective, self._problems = obj, None
 
     def _refine_last_rows(self, weights, kind, active_cols, prevs, beta_c, Uns, Uts, Phi, R, weight):
         """Refit each problem's last kept row by eq. (10), given the rows before it.
@@ -630,17 +639,15 @@ class Trainer:
         """
         active = torch.stack(active_cols, 1)
         rank = active.sum(1)
-        obj, self.objective = self.objective, "eq10"
-        try:
-            for s in range(len(weights)):
-                idx = (rank == s + 1).nonzero().squeeze(1)
-                if idx.numel() == 0 or prevs[s].shape[-2] == R - 1:
-                    continue
-                self._label = f"rows/{self._grow_kind}/row{s}/refine_eq10"
-                self._problems = idx
-                sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
-                W0 = weights[s][idx]
-                M = W0.shape[1]
+        for s in range(len(weights)):
+            idx = (rank == s + 1).nonzero().squeeze(1)
+            if idx.numel() == 0 or prevs[s].shape[-2] == R - 1:
+                continue
+            self._label = f"rows/{self._grow_kind}/row{s}/refine_eq10"
+            sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
+            W0 = weights[s][idx]
+            M = W0.shape[1]
+            with self._solving(idx, "eq10"):
                 if kind == "constant" or M == 1:
                     ones = Uns.new_ones(idx.numel(), Uns.shape[1], 1)
                     Wc, _ = self._row_solve(
@@ -652,9 +659,7 @@ class Trainer:
                     W_new, _ = self._row_solve(
                         beta_c[idx], sub(Uns), sub(Uts), sub(prevs[s]), sub(Phi), W0, sub(weight), ridge
                     )
-                weights[s] = weights[s].index_copy(0, idx, W_new)
-        finally:
-            self.objective, self._problems = obj, None
+            weights[s] = weights[s].index_copy(0, idx, W_new)
 
     def _choose_rows(self, beta_c, Uns, Uts, Phi, R, S_max, groups=None):
         """``row_model="auto"``: per problem, the row model of the whole constraint (rank
@@ -735,40 +740,37 @@ class Trainer:
         B, N, _ = Uns.shape
         rank = active.sum(1)
         prev = Uns.new_zeros(B, N, 0, R)
-        obj = self.objective
         out = []
-        try:
-            for s, W_s in enumerate(weights):
-                W_new = W_s.clone()
-                if prev.shape[-2] < R - 1:
-                    for last in (False, True):
-                        for rbf in (False, True):
-                            m = (rank > s) & ((rank == s + 1) == last) & (rbf_row[:, s] == rbf)
-                            idx = m.nonzero().squeeze(1)
-                            if idx.numel() == 0:
-                                continue
-                            self.objective = "eq10" if last and obj in ("eq8", "eq12") else obj
-                            self._label = f"rows/polish/row{s}"
-                            sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
-                            beta = beta_c[idx] if rbf else Uns.new_ones(idx.numel(), N, 1)
-                            W0 = W_s[idx] if rbf else W_s[idx, :1]
-                            ridge = self.row_ridge * N if rbf else 0.0
-                            W, _ = self._row_solve(
-                                beta,
-                                sub(Uns),
-                                sub(Uts),
-                                sub(prev),
-                                sub(Phi),
-                                W0.clone(),
-                                None,
-                                ridge,
-                                self.polish_iter,
-                            )
-                            W_new[idx] = W if rbf else W.expand(-1, W_s.shape[1], -1)
-                out.append(W_new)
-                prev = append_row(prev, beta_c @ W_new)
-        finally:
-            self.objective = obj
+        for s, W_s in enumerate(weights):
+            W_new = W_s.clone()
+            for last, rbf in itertools.product((False, True), (False, True)):
+                if prev.shape[-2] == R - 1:
+                    break  # the row is determined: nothing to refit
+                m = (rank > s) & ((rank == s + 1) == last) & (rbf_row[:, s] == rbf)
+                idx = m.nonzero().squeeze(1)
+                if idx.numel() == 0:
+                    continue
+                self._label = f"rows/polish/row{s}"
+                sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
+                beta = beta_c[idx] if rbf else Uns.new_ones(idx.numel(), N, 1)
+                W0 = W_s[idx] if rbf else W_s[idx, :1]
+                ridge = self.row_ridge * N if rbf else 0.0
+                objective = "eq10" if last and self.objective in ("eq8", "eq12") else self.objective
+                with self._solving(idx, objective):
+                    W, _ = self._row_solve(
+                        beta,
+                        sub(Uns),
+                        sub(Uts),
+                        sub(prev),
+                        sub(Phi),
+                        W0.clone(),
+                        None,
+                        ridge,
+                        self.polish_iter,
+                    )
+                W_new[idx] = W if rbf else W.expand(-1, W_s.shape[1], -1)
+            out.append(W_new)
+            prev = append_row(prev, beta_c @ W_new)
         return out
 
     def _eq10_per_rank(self, weights, beta_c, Uns, Uts, Phi, R, eval_weight=None):
