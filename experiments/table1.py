@@ -47,6 +47,7 @@ def main(argv=None) -> None:
         ("sinusoidal", {"ns_basis": "auto"}, "ns_basis = auto"),
         ("limit_cycle", {"objective": "eq10"}, "rows by eq. (10)"),
         ("limit_cycle", {"solver": "lbfgs"}, "solver = LBFGS"),
+        ("sinusoidal", {"ns_basis": 49}, "ns_basis = 49"),
     ]
     for i, (policy, options, label) in enumerate(configs):
         # LBFGS solves one problem at a time (see the README): 10 trials keep this script short.
