@@ -132,6 +132,21 @@ def test_eq10_is_eq8_plus_eq9_random_batched():
         assert float(eq9(Uts, Nm)[b]) == pytest.approx(e9, rel=1e-12)
 
 
+def test_eq10_with_u_ts_from_u_is_distance_to_projected_u():
+    """For a projector N and u_ts = u - u_ns, eq. (10) = sum ||u_ns - N u||^2: its minimum over
+    u_ns for fixed N is N u (the identity behind experiments/sinusoidal_span.py)."""
+    g = _gen(5)
+    A = torch.randn(4, 6, 2, 5, generator=g, dtype=DT)  # (B, N, S, Q), state-dependent
+    Nm = null_space_projector(A)
+    U = torch.randn(4, 6, 5, generator=g, dtype=DT)
+    V = torch.randn(4, 6, 5, generator=g, dtype=DT)
+    NU = (Nm @ U[..., None])[..., 0]
+    expected = (V - NU).square().sum((-1, -2))
+    # (the projector is exact to its 1e-10 regularisation, eq. 3)
+    assert torch.allclose(eq10(V, U - V, Nm), expected, rtol=1e-8)
+    assert torch.allclose(eq10(NU, U - NU, Nm), torch.zeros(4, dtype=DT), atol=1e-8)
+
+
 @pytest.mark.parametrize("S,Q", [(1, 2), (1, 3), (2, 3), (3, 5), (5, 5)])
 def test_null_space_projector_properties(S, Q):
     g = _gen(10 * S + Q)
