@@ -73,6 +73,18 @@ def main() -> None:
         e = tc.nppe(test.N, Nj[:, None].expand_as(test.N), test.pi, test.U) * 100
         print(f"joint eq. (10), {M} RBFs, width {w}: NPPE median {g(e.median())}")
         joint_rows.append(f"| {M} | {w} | {g(e.median())} | {g(e.mean())} |")
+    # The closed form is no general replacement: it ignores eq. (6), which is near exact on
+    # the smoother policies.
+    other_rows = []
+    for policy in ("linear", "limit_cycle"):
+        tr = toy.generate(policy, 150, trials=50, seed=toy.POLICIES.index(policy))
+        te = toy.generate(policy, 150, trials=50, seed=1000 + toy.POLICIES.index(policy), theta=tr.theta)
+        lib = evaluate(tc.learn_constraints(tr.X, tr.U), te)["NPPE"] * 100
+        cells = []
+        for w in (0.35, 1.0):
+            Nj = joint_eq10_projection(tr.X, tr.U, 16, w)
+            cells.append(g((tc.nppe(te.N, Nj[:, None].expand_as(te.N), te.pi, te.U) * 100).median()))
+        other_rows.append(f"| {policy} | {g(lib.median())} | {' | '.join(cells)} |")
     text = f"""# Sinusoidal policy at M = 16: where the error comes from
 
 Table I's sinusoidal trials (50 × 150 training points, 150 test points, seed of `table1.py`);
@@ -101,6 +113,13 @@ below the paper. So at M = 16 the span of β, not eq. (6) or the row fit, is the
 | RBFs | width | NPPE median | NPPE mean |
 |---|---|---|---|
 {chr(10).join(joint_rows)}
+
+It is no replacement for the library's method: on the other two policies of Table I (same
+seeds) eq. (6) is near exact and the closed form, which ignores it, is far worse (medians):
+
+| policy | library (defaults) | closed form, 16 RBFs, width 0.35 | width 1.0 |
+|---|---|---|---|
+{chr(10).join(other_rows)}
 """
     write("sinusoidal_span.md", text)
 
