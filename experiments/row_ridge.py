@@ -2,7 +2,8 @@
 
 On the first trials of Table II (same data and seeds as ``table2.py``), step 1 is learnt once per
 batch and the "learn a" rows (Algorithm 2, M = 50) are fitted with ``row_ridge`` 0 (the library
-default, Table II), 1e-4 and 1e-3. Stability: each fit is repeated from u~_ns × (1 + 1e-12 ξ)
+default, Table II), 1e-4 and 1e-3; then the same ridges on the toy constraint that turns with
+the state (``table1.py``'s check). Stability: each fit is repeated from u~_ns × (1 + 1e-12 ξ)
 (ξ standard normal, seeded) — a change at the rounding level — and the relative change of the
 trial's NPPE is reported. Writes ``experiments/results/row_ridge.md``.
 
@@ -18,6 +19,7 @@ from _common import Timer, fmt, g, machine, warm_up, write
 from table2 import LABEL, N_STEPS, N_TRAJ, PAPER_NPPE_MEAN, Batch
 
 import torch_constraints as tc
+from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
 
 RIDGES = (0.0, 1e-4, 1e-3)
@@ -62,6 +64,17 @@ def main(argv=None) -> None:
                     f"| {ok:.0%} | {g(change)} | {g((e1 - e0).abs().max() * 100)} "
                     f"| {secs / args.trials:.1f} |"
                 )
+        # The toy constraint that turns with the state (table1.py's check, same data).
+        toy_rows = []
+        tr = toy.generate("linear", 500, trials=20, seed=21, constraint="state_dependent")
+        te = toy.generate("linear", 500, trials=20, seed=22, constraint="state_dependent")
+        for ridge in RIDGES:
+            model = tc.learn_constraints(tr.X, tr.U, ns_basis=36, row_ridge=ridge)
+            e = tc.nppe(te.N, model.projection(te.X), te.pi, te.U)
+            counts = torch.bincount(model.ranks, minlength=3).tolist()
+            ranks = ", ".join(f"rank {k}: {c}" for k, c in enumerate(counts) if c)
+            print(f"state-dependent toy, row_ridge {ridge:g}: NPPE median {g(e.median())}, ranks {ranks}")
+            toy_rows.append(f"| {ridge:g} | {g(e.median())} | {g(e.max())} | {ranks} |")
     text = f"""# Algorithm 2 on the planar arm: a ridge on the state-dependent rows
 
 The first {args.trials} trials of Table II per task space (`table2.py`'s data and seeds; Table II
@@ -77,10 +90,17 @@ Made by `python experiments/row_ridge.py --trials {args.trials}` in {total.secon
 |---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-Not the default yet: the default is what Table II, Fig. 5 and the AR10 results were made with,
-and a change is worth it only once those are remade with it (Table II alone: ~2 h here). What
-this table can and cannot say, on {args.trials} trials: a ridge does not make every trial stable
-at the rounding level (see "max Δ"), and no one value is best for every task space.
+The same ridges on the toy constraint that turns with the state (`table1.py`'s check: a(x) at
+the angle π/3 + 0.6 x₁ + 0.4 x₂, 500 points, 20 trials, `ns_basis=36`; NPPE absolute, true rank 1):
+
+| row_ridge | NPPE median | NPPE max | ranks (trials) |
+|---|---|---|---|
+{chr(10).join(toy_rows)}
+
+So the ridge is no default: it helps the arm's Algorithm 2 rows on these trials, but it stops
+a row that turns fast from turning, and there the rank comes out wrong. A ridge per problem chosen
+on held-out data would be the next thing to try. It does not make every arm trial stable at the
+rounding level either (see "max Δ").
 """
     write("row_ridge.md", text)
 
