@@ -98,6 +98,11 @@ def _folds(B: int, N: int, folds: int, frac: float, seed: int, like: Tensor, gro
     return out
 
 
+def _subset(idx: Tensor) -> Callable[[Tensor | None], Tensor | None]:
+    """Picks the problems ``idx`` of per-problem tensors (``None`` stays ``None``)."""
+    return lambda t: None if t is None else t[idx]
+
+
 def _merge(seqs: dict, choice: Tensor) -> dict:
     """Per problem ``b``, the sequence ``seqs[choice[b]]`` of :meth:`Trainer._grow`; shorter
     sequences are padded with inactive rows (eq. 10 ``nan``: not tried)."""
@@ -622,7 +627,7 @@ class Trainer:
         Only the first row: at later ranks an eq. (10) row also fits the errors of the rows
         before it and would overestimate the rank.
         """
-        sub = lambda t: None if t is None else t[idx]  # noqa: E731
+        sub = _subset(idx)
         self._label = f"rows/{kind}/row0/retry_eq10"
         with self._solving(idx, "eq10"):
             args = (sub(Uns), sub(Uts), Uns.new_zeros(idx.numel(), Uns.shape[1], 0, R), sub(Phi))
@@ -644,7 +649,7 @@ class Trainer:
             if idx.numel() == 0 or prevs[s].shape[-2] == R - 1:
                 continue
             self._label = f"rows/{self._grow_kind}/row{s}/refine_eq10"
-            sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
+            sub = _subset(idx)
             W0 = weights[s][idx]
             M = W0.shape[1]
             with self._solving(idx, "eq10"):
@@ -743,15 +748,15 @@ class Trainer:
         out = []
         for s, W_s in enumerate(weights):
             W_new = W_s.clone()
-            for last, rbf in itertools.product((False, True), (False, True)):
-                if prev.shape[-2] == R - 1:
-                    break  # the row is determined: nothing to refit
+            # A last row of R is determined by the rows before it: nothing to refit.
+            pairs = itertools.product((False, True), (False, True)) if prev.shape[-2] < R - 1 else ()
+            for last, rbf in pairs:
                 m = (rank > s) & ((rank == s + 1) == last) & (rbf_row[:, s] == rbf)
                 idx = m.nonzero().squeeze(1)
                 if idx.numel() == 0:
                     continue
                 self._label = f"rows/polish/row{s}"
-                sub = lambda t, idx=idx: None if t is None else t[idx]  # noqa: E731
+                sub = _subset(idx)
                 beta = beta_c[idx] if rbf else Uns.new_ones(idx.numel(), N, 1)
                 W0 = W_s[idx] if rbf else W_s[idx, :1]
                 ridge = self.row_ridge * N if rbf else 0.0
