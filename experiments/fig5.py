@@ -56,6 +56,15 @@ def task_index(selection: str) -> list[int]:
     return [i for i in range(3) if rows[:, i].abs().sum() > 0]
 
 
+def rollout_targets(selection: str, train) -> torch.Tensor:
+    """(2, 3) targets of the two rollouts: the training one (the paper's, else that of training
+    trajectory 0) and the new r'; coordinates the task space does not control are NaN."""
+    t_train = torch.tensor(PAPER_TRAIN_TARGET.get(selection, train.r_target[0].tolist()), dtype=torch.float64)
+    if selection not in PAPER_TRAIN_TARGET:
+        t_train[[j for j in range(3) if j not in task_index(selection)]] = NAN
+    return torch.stack([t_train, torch.tensor(NEW_TARGET[selection], dtype=torch.float64)])
+
+
 def learn(arm: PlanarArm, selection: str, method: str, train, cache: Path | None, quick: bool = False):
     """(model, seconds, loaded) — Algorithm 2 (``learn a``) or 1 (``learn λ``), paper settings
     (``quick``: 16/8 RBFs, a smoke test of the script only)."""
@@ -155,12 +164,8 @@ def main(argv=None) -> None:
             train = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED)
             test = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED + 1)
             q0 = train.q_traj[0, 0]
-            train_target = torch.tensor(
-                PAPER_TRAIN_TARGET.get(sel, train.r_target[0].tolist()), dtype=torch.float64
-            )
-            if sel not in PAPER_TRAIN_TARGET:
-                train_target[[j for j in range(3) if j not in idx]] = NAN
-            targets = torch.stack([train_target, torch.tensor(NEW_TARGET[sel], dtype=torch.float64)])
+            targets = rollout_targets(sel, train)
+            train_target = targets[0]
             start = q0.expand(2, 3)  # row 0: training policy (left), row 1: new target (right)
             traj_true = control.rollout(start, true_policy(arm, sel, targets), args.steps, arm.dt)
             pts_true = joint_points(chain, traj_true)

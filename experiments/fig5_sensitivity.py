@@ -12,8 +12,6 @@ Writes ``experiments/results/fig5_sensitivity.md``.
 
 from __future__ import annotations
 
-import math
-
 import torch
 from _common import Timer, g, machine, warm_up, write
 from fig5 import (
@@ -21,11 +19,9 @@ from fig5 import (
     LABEL,
     N_STEPS_TRAIN,
     N_TRAJ,
-    NEW_TARGET,
-    PAPER_TRAIN_TARGET,
     SEED,
     learnt_policy,
-    task_index,
+    rollout_targets,
     true_policy,
 )
 
@@ -51,12 +47,7 @@ def main() -> None:
         for sel in SELECTIONS:
             train = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED)
             test = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED + 1)
-            idx = task_index(sel)
-            t_train = PAPER_TRAIN_TARGET.get(sel, train.r_target[0].tolist())
-            t_train = torch.tensor(t_train, dtype=torch.float64)
-            if sel not in PAPER_TRAIN_TARGET:
-                t_train[[j for j in range(3) if j not in idx]] = math.nan
-            targets = torch.stack([t_train, torch.tensor(NEW_TARGET[sel], dtype=torch.float64)])
+            targets = rollout_targets(sel, train)
             start = train.q_traj[0, 0].expand(2, 3)
 
             def tip(traj):
