@@ -276,6 +276,9 @@ def test_other_bad_keywords(xu):
         tc.learn_constraints(X, U, null_space_component=U[:, :1])
     with pytest.raises(TypeError, match="features"):
         tc.learn_constraints(X, U, features="not callable")
+    for bad in (-1e-4, "foo", True, float("nan"), [1e-4]):
+        with pytest.raises(ValueError, match="row_ridge"):
+            tc.learn_constraints(X, U, row_ridge=bad)
 
 
 def test_prediction_input_checks(model, data):

@@ -203,6 +203,29 @@ def test_state_dependent_constraint_without_row_ridge(state_dependent):
     assert float(cos.min()) > 0.99
 
 
+def test_row_ridge_auto_keeps_a_turning_row(state_dependent):
+    """A fixed ridge stops the state-dependent row from turning (wrong rank); "auto" sees it
+    on held-out eq. (10) and picks no ridge, with the results of no ridge."""
+    train, test = state_dependent
+    fixed = tc.learn_constraints(train.X, train.U, ns_basis=36, row_ridge=1e-4)
+    assert (fixed.ranks != 1).any()
+    auto = tc.learn_constraints(train.X, train.U, ns_basis=36, row_ridge="auto")
+    assert auto.ranks.tolist() == [1] * SD_SEEDS
+    assert auto.train_info.row_ridge.tolist() == [0.0] * SD_SEEDS
+    assert float(nppe(test.N, auto.projection(test.X), test.pi, test.U).median()) <= 1e-4
+
+
+def test_row_ridge_auto_per_problem_equals_fixed_ridges():
+    """Problems of one batch get their own ridge; each equals the fit with that ridge fixed."""
+    tr = toy.generate("sinusoidal", 150, trials=6, seed=4)
+    auto = tc.learn_constraints(tr.X, tr.U, row_model="rbf", row_ridge="auto")
+    ridges = auto.train_info.row_ridge
+    assert set(ridges.tolist()) == {0.0, 1e-4}  # measured: 3 of these 6 get the ridge
+    for b in range(6):
+        one = tc.learn_constraints(tr.X[b], tr.U[b], row_model="rbf", row_ridge=float(ridges[b]))
+        torch.testing.assert_close(auto[b].projection(tr.X[b]), one.projection(tr.X[b]), atol=1e-6, rtol=0)
+
+
 # --------------------------------------------------------------------------- other paths
 def test_precomputed_null_space_component(toy_linear):
     train, test, _ = toy_linear

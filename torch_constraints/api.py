@@ -164,6 +164,9 @@ class LearnedConstraints:
         self._eq10, self._ns_cost, self._user_features = eq10, ns_cost, features
         #: the tensorboard run folder of training (``log_dir=``), else ``None``
         self.run_dir: str | None = None
+        #: what training did (a :class:`~torch_constraints.trainer.TrainInfo`: row model and
+        #: ridge per problem, ...), set by :func:`learn_constraints`; not saved by :meth:`save`
+        self.train_info = None
         self._policy: RBFPolicy | MLPPolicy | None = None
 
     # -- shapes and ranks
@@ -761,6 +764,7 @@ def learn_constraints(
         "action_dim": Q,
     }
     model = LearnedConstraints(ns, cm, batched, config, info.eq10, info.ns_cost, features)
+    model.train_info = info
     if policy is not None:
         model.fit_policy(
             X if batched else X[0],

@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -27,6 +28,9 @@ AUTO_GRID_SIZES = (16, 25, 36, 49, 64)
 AUTO_KMEANS_SIZES = (10, 20, 50, 100)
 # Width factors (times the mean distance between centres) tried by ``ns_width="auto"``.
 NS_WIDTHS = (0.35, 0.7, 1.4, 2.8)
+# Ridges ``row_ridge="auto"`` chooses between per problem by held-out eq. (10): none, and the one
+# that helped Algorithm 2 on the arm (results/row_ridge.md) but stops fast-turning toy rows.
+AUTO_ROW_RIDGES = (0.0, 1e-4)
 
 
 @dataclass
@@ -36,7 +40,8 @@ class TrainInfo:
     final eq. (6); ``ns_basis`` / ``constraint_basis`` the sizes used; ``row_kind (B, S_max)``
     ``0`` constant, ``1`` state-dependent; ``log`` a list of ``(tag, history)`` with ``history``
     ``(iterations + 1, B, restarts)`` costs of one solve (recorded when the trainer has a
-    ``writer``); ``choice (B,)`` the row model (``0`` constant, ``1`` mixed, ``2`` RBF)."""
+    ``writer``); ``choice (B,)`` the row model (``0`` constant, ``1`` mixed, ``2`` RBF);
+    ``row_ridge (B,)`` the ridge of each problem's state-dependent rows."""
 
     eq10: Tensor
     ns_cost: Tensor
@@ -45,6 +50,7 @@ class TrainInfo:
     row_kind: Tensor
     log: list = field(default_factory=list)
     choice: Tensor | None = None
+    row_ridge: Tensor | None = None
 
 
 def _val_orders(N: int, seed: int, groups: Tensor | None) -> Tensor:
@@ -162,7 +168,10 @@ class Trainer:
         row_model: ``"auto"`` picks, per problem, constant, "mixed" or state-dependent rows by
             held-out eq. (10) (see :meth:`_choose_rows`); ``"constant"``, ``"mixed"`` (rows
             constant except the last kept one) or ``"rbf"`` force one.
-        row_ridge: weight of the penalty pulling state-dependent angles towards a constant.
+        row_ridge: weight ``r`` of the penalty ``r N sum ||W - mean W||^2`` pulling the RBF
+            weights of state-dependent row angles towards a constant, or ``"auto"``: per problem,
+            the one of :data:`AUTO_ROW_RIDGES` whose rows give the lower held-out eq. (10)
+            (each state-dependent row model is grown once per ridge on the training split).
         row_select_ratio, mixed_select_ratio: thresholds of :meth:`_choose_rows`.
         solver: ``"lm"`` (batched Levenberg–Marquardt, default) or ``"lbfgs"``.
         ns_restarts, row_restarts: starts per optimisation (the best is kept).
@@ -196,7 +205,7 @@ class Trainer:
         max_rank: int | None = None,
         objective: str = "eq8",
         row_model: str = "auto",
-        row_ridge: float = 0.0,
+        row_ridge: float | str = 0.0,
         row_select_ratio: float = 1e-3,
         mixed_select_ratio: float = 0.1,
         solver: str = "lm",
@@ -223,7 +232,14 @@ class Trainer:
         self.max_rank = max_rank
         self.objective = objective
         self.row_model = row_model
+        if not isinstance(row_ridge, str) and (
+            isinstance(row_ridge, bool) or not isinstance(row_ridge, numbers.Real) or not row_ridge >= 0
+        ):
+            raise ValueError(f"row_ridge must be a number >= 0 or 'auto', got {row_ridge!r}")
+        if isinstance(row_ridge, str) and row_ridge != "auto":
+            raise ValueError(f"row_ridge must be a number >= 0 or 'auto', got {row_ridge!r}")
         self.row_ridge = row_ridge
+        self._ridges: Tensor | None = None  # per-problem row ridges while row_ridge="auto" fits
         self.row_select_ratio = row_select_ratio
         self.mixed_select_ratio = mixed_select_ratio
         self.solver = solver
@@ -459,6 +475,8 @@ class Trainer:
         C = W0.shape[0] // B
         rep = lambda t: None if t is None else t.repeat_interleave(C, dim=0)  # noqa: E731
         res = RowResidual(rep(prev), rep(Uns), rep(Uts), rep(Phi), self.objective)
+        if isinstance(ridge, Tensor):
+            ridge = rep(ridge)
         prob = BasisLeastSquares(rep(beta), res, W0.shape[-1], rep(weight), ridge)
         desc = self._label if self._trace is not None or self._bars else None
         W, info = solve(prob, W0, self.solver, **self._solve_kw(max_iter, desc))
@@ -510,8 +528,19 @@ class Trainer:
         """The state-dependent row, started from the constant fit ``W_const (B, M, R-1)``."""
         if beta_c.shape[-1] == 1:
             return W_const
-        W_r, _ = self._row_solve(beta_c, Uns, Uts, prev, Phi, W_const, weight, self.row_ridge * Uns.shape[1])
+        W_r, _ = self._row_solve(beta_c, Uns, Uts, prev, Phi, W_const, weight, self._ridge(Uns.shape[1]))
         return W_r
+
+    def _ridge(self, N: int) -> float | Tensor:
+        """The ridge weight (times ``N``) of a state-dependent row solve on the problems being
+        solved (``self._problems``, see :meth:`_solving`): ``(B',)`` per problem while
+        ``row_ridge="auto"`` has chosen, a float where all are equal (the plain solve)."""
+        if self._ridges is None:
+            return self.row_ridge * N
+        r = self._ridges if self._problems is None else self._ridges[self._problems.to(self._ridges.device)]
+        if bool((r == r[0]).all()):
+            return float(r[0]) * N
+        return r * N
 
     def _grow(self, beta_c, Uns, Uts, Phi, R, S_max, kind, weight=None, eval_weight=None, full=False):
         """Rows of one row model, greedily while eq. (10) falls (Alg. 1/2 with §III-C).
@@ -660,7 +689,7 @@ class Trainer:
                     )
                     W_new = Wc.expand_as(W0).clone()
                 else:
-                    ridge = self.row_ridge * Uns.shape[1]
+                    ridge = self._ridge(Uns.shape[1])
                     W_new, _ = self._row_solve(
                         beta_c[idx], sub(Uns), sub(Uts), sub(prevs[s]), sub(Phi), W0, sub(weight), ridge
                     )
@@ -690,13 +719,14 @@ class Trainer:
         tr, va = _split_masks(B, N, self.val_frac, self.seed + 1, Uns, groups)
         const = self._grow(beta_c, Uns, Uts, Phi, R, S_max, "constant", tr, va, full=True)
         choice = torch.zeros(B, dtype=torch.long, device=Uns.device)
+        ridges = Uns.new_zeros(B)
         e_best = const["val"]
         for code, kind in ((1, "mixed"), (2, "rbf")):
             if kind == "mixed" and (S_max < 2 or R <= 2):
                 # One row: mixed is state-dependent. R = 2: it can win only at rank 2, where
                 # the rows span everything and every row model gives the same N = 0.
                 continue
-            cand = self._grow(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va)
+            cand, ridge = self._grow_ridged(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va)
             # Compare at the candidate's rank: a constant constraint that cannot fit a row at
             # all stops early, and its lower rank is no evidence for it.
             rank = cand["active"].sum(1).clamp(max=const["V"].shape[1] - 1)
@@ -707,7 +737,38 @@ class Trainer:
                 better = cand["val"] < self.row_select_ratio * ref
             choice = torch.where(better, code, choice)
             e_best = torch.where(better, cand["val"], e_best)
+            if ridge is not None:
+                ridges = torch.where(better, ridge, ridges)
+        if self.row_ridge == "auto":
+            self._ridges = ridges
         return choice
+
+    def _grow_ridged(self, beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va):
+        """:meth:`_grow` of a state-dependent row model on the training split ``tr``; with
+        ``row_ridge="auto"`` once per ridge of :data:`AUTO_ROW_RIDGES`, keeping per problem the
+        ridge of the lowest held-out eq. (10) on ``va``. Returns ``active`` and ``val`` of the
+        kept fits and the ridges ``(B,)`` (``None`` without ``"auto"``)."""
+        if self.row_ridge != "auto":
+            return self._grow(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va), None
+        best, ridge = None, None
+        for r in AUTO_ROW_RIDGES:
+            self._ridges = Uns.new_full((Uns.shape[0],), r)
+            cand = self._grow(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va)
+            if best is None:
+                best, ridge = cand, self._ridges
+                continue
+            better = cand["val"] < best["val"]
+            n = max(best["active"].shape[1], cand["active"].shape[1])
+
+            def pad(a, n=n):  # no row past a model's last tried one
+                return torch.cat([a, a.new_zeros(a.shape[0], n - a.shape[1])], 1)
+
+            best = {
+                "active": torch.where(better[:, None], pad(cand["active"]), pad(best["active"])),
+                "val": torch.where(better, cand["val"], best["val"]),
+            }
+            ridge = torch.where(better, self._ridges, ridge)
+        return best, ridge
 
     def _constant_closed_form(self, Uns, Uts, S_max):
         """State-independent rows of Alg. 2 in closed form (``constraint_basis=1``).
@@ -759,9 +820,9 @@ class Trainer:
                 sub = _subset(idx)
                 beta = beta_c[idx] if rbf else Uns.new_ones(idx.numel(), N, 1)
                 W0 = W_s[idx] if rbf else W_s[idx, :1]
-                ridge = self.row_ridge * N if rbf else 0.0
                 objective = "eq10" if last and self.objective in ("eq8", "eq12") else self.objective
                 with self._solving(idx, objective):
+                    ridge = self._ridge(N) if rbf else 0.0
                     W, _ = self._row_solve(
                         beta,
                         sub(Uns),
@@ -850,13 +911,18 @@ class Trainer:
         def pk(t):  # the model-selection points of a per-point tensor
             return t if t is None or sub is None else t[:, sub]
 
+        g_sub = self.groups if sub is None or self.groups is None else self.groups[sub.cpu()]
+        self._ridges = Un.new_zeros(B) if self.row_ridge == "auto" else None
         if M_c == 1 or S_max == 0:
             choice = torch.zeros(B, dtype=torch.long, device=U.device)
         elif self.row_model == "auto":
-            g_sub = self.groups if sub is None or self.groups is None else self.groups[sub.cpu()]
             choice = self._choose_rows(pk(beta_c), pk(Uns), pk(Uts), pk(Phi), R, S_max, g_sub)
         else:
             choice = torch.full((B,), kinds.index(self.row_model), device=U.device)
+            if self.row_ridge == "auto" and self.row_model != "constant":
+                tr, va = _split_masks(B, pk(Uns).shape[1], self.val_frac, self.seed + 1, Uns, g_sub)
+                args = (pk(beta_c), pk(Uns), pk(Uts), pk(Phi), R, S_max, self.row_model, tr, va)
+                self._ridges = self._grow_ridged(*args)[1]
         self._trace = [] if self.writer is not None else None
         self._n_problems = B
         self._bars = True
@@ -884,11 +950,15 @@ class Trainer:
             log.extend(self._trace or [])
         finally:
             self._trace, self._bars = None, False
+            ridges, self._ridges = self._ridges, None
         eq10 = torch.full((B, S_max + 1), math.nan, dtype=U.dtype, device=U.device)
         eq10[:, : seq["E"].shape[1]] = seq["E"]
         # Drop trailing rows no problem kept.
         n_keep = int(active.sum(1).max()) if weights else 0
         cmodel = ConstraintModel(basis_c, weights[:n_keep], active[:, :n_keep].contiguous(), R, features)
         row_kind = (rbf_row[:, :n_keep] & active[:, :n_keep]).long()
-        info = TrainInfo(eq10, ns_cost, M_ns, M_c, row_kind[:, :n_keep], log, choice)
+        if ridges is None:
+            ridges = Un.new_full((B,), float(self.row_ridge))
+        ridges = torch.where((row_kind == 1).any(1), ridges, torch.zeros_like(ridges))
+        info = TrainInfo(eq10, ns_cost, M_ns, M_c, row_kind[:, :n_keep], log, choice, ridges)
         return ns_model, cmodel, Uns * scale[:, None, None], info
