@@ -32,6 +32,8 @@ from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
 
 SETTINGS = [  # label, learn_constraints options of the rows (Fig. 5 / Table II: the first)
     ("M = 50 (Fig. 5's setting)", {"constraint_basis": 50}),
+    ("M = 50, row_ridge 1e-4", {"constraint_basis": 50, "row_ridge": 1e-4}),
+    ("M = 50, row_ridge auto", {"constraint_basis": 50, "row_ridge": "auto"}),
     ("M = 50, row_ridge 1e-3", {"constraint_basis": 50, "row_ridge": 1e-3}),
     ("M = 50, row_ridge 1e-2", {"constraint_basis": 50, "row_ridge": 1e-2}),
     ("M = 50, constraint_width 2", {"constraint_basis": 50, "constraint_width": 2.0}),
