@@ -25,10 +25,12 @@ from torch_constraints.basis import RBFBasis
 from torch_constraints.systems import toy
 
 
-def joint_eq10_projection(X: torch.Tensor, U: torch.Tensor, M: int, width: float) -> torch.Tensor:
+def joint_eq10_projection(
+    X: torch.Tensor, U: torch.Tensor, M: int, width: float, centres: str = "auto"
+) -> torch.Tensor:
     """Constant rank-1 null-space projector ``(B, 2, 2)`` minimising eq. (10) jointly over
     ``u~_ns`` in the span of ``M`` RBFs (width factor ``width``) and ``N``."""
-    beta = RBFBasis.fit(X, M, width_scale=width)(X)
+    beta = RBFBasis.fit(X, M, centres, width_scale=width)(X)
     G = beta.transpose(1, 2) @ beta
     G = G + 1e-10 * G.diagonal(dim1=-2, dim2=-1).sum(-1)[:, None, None] * torch.eye(M, dtype=G.dtype)
     resid = U - beta @ torch.linalg.solve(G, beta.transpose(1, 2) @ U)
@@ -73,6 +75,31 @@ def main() -> None:
         e = tc.nppe(test.N, Nj[:, None].expand_as(test.N), test.pi, test.U) * 100
         print(f"joint eq. (10), {M} RBFs, width {w}: NPPE median {g(e.median())}")
         joint_rows.append(f"| {M} | {w} | {g(e.median())} | {g(e.mean())} |")
+    # The same 16 RBFs on the grid of cell midpoints (centres="cells"): bound and library.
+    cell_rows = []
+    for w in (0.35, 0.4, 0.45, 0.5):
+        Nj = joint_eq10_projection(train.X, train.U, 16, w, "cells")
+        e = tc.nppe(test.N, Nj[:, None].expand_as(test.N), test.pi, test.U) * 100
+        cell_rows.append(f"| closed form (the bound), width {w} | {g(e.median())} | {g(e.mean())} | | |")
+    for label, kw in [
+        ("library, width auto", {}),
+        *[(f"library, width {w}", {"ns_width": w}) for w in (0.4, 0.45)],
+    ]:
+        model = tc.learn_constraints(train.X, train.U, centres="cells", **kw)
+        e = evaluate(model, test)["NPPE"] * 100
+        print(f"cells, {label}: NPPE median {g(e.median())}")
+        tilt = tilts(model, train)[0].median()
+        cell_rows.append(f"| {label} | {g(e.median())} | {g(e.mean())} | {ok(model)} | {g(tilt)} |")
+    sd_rows = []
+    sd_train = toy.generate("linear", 500, trials=20, seed=21, constraint="state_dependent")
+    sd_test = toy.generate("linear", 500, trials=20, seed=22, constraint="state_dependent")
+    for ns in (16, 36):
+        cells = []
+        for centres in ("grid", "cells"):
+            model = tc.learn_constraints(sd_train.X, sd_train.U, ns_basis=ns, centres=centres)
+            e = tc.nppe(sd_test.N, model.projection(sd_test.X), sd_test.pi, sd_test.U)
+            cells.append(f"{g(e.median())} ({ok(model)})")
+        sd_rows.append(f"| {ns} | {' | '.join(cells)} |")
     # The closed form is no general replacement: it ignores eq. (6), which is near exact on
     # the smoother policies.
     other_rows = []
@@ -113,6 +140,28 @@ below the paper. So at M = 16 the span of β, not eq. (6) or the row fit, is the
 | RBFs | width | NPPE median | NPPE mean |
 |---|---|---|---|
 {chr(10).join(joint_rows)}
+
+## Where the 16 centres sit
+
+The library's grid runs from edge to edge of the data's box (12 of 16 centres on its boundary,
+half of their mass outside the data). The same 4 × 4 grid at the *midpoints* of 4 × 4 equal
+cells (`centres="cells"`, spacing 0.5 instead of 0.67 on [−1, 1]) has a lower bound, and with
+the right width the library goes below the issue's 0.5 at M = 16 — but only at a width picked
+here by its test error; held-out eq. (6) (`ns_width="auto"`) does not pick it:
+
+| cells, 16 RBFs | NPPE median | NPPE mean | correct rank | row tilt |
+|---|---|---|---|---|
+{chr(10).join(cell_rows)}
+
+Nor is the placement free: on the toy constraint that turns with the state (`table1.py`'s
+check, 20 trials, 500 points; NPPE absolute, median, correct-rank rate) the cells cost accuracy
+and, at 16 RBFs, the rank:
+
+| ns_basis | grid (default) | cells |
+|---|---|---|
+{chr(10).join(sd_rows)}
+
+So the default stays the edge-to-edge grid; `centres="cells"` is an option.
 
 It is no replacement for the library's method: on the other two policies of Table I (same
 seeds) eq. (6) is near exact and the closed form, which ignores it, is far worse (medians):

@@ -84,7 +84,25 @@ def test_auto_choice():
     assert not torch.allclose(auto27, RBFBasis.fit(X3, 27, centres="grid").centres)
 
 
-@pytest.mark.parametrize("kind,M,P", [("grid", 16, 2), ("kmeans", 12, 3), ("grid", 8, 3)])
+def test_cells_are_the_midpoints_of_equal_cells():
+    """``centres="cells"``: k per axis at lo + (i + 1/2) span / k, none on the box's edge; the
+    width is the mean distance between these centres."""
+    X = _data(2, 200, 2, seed=3)
+    basis = RBFBasis.fit(X, 9, centres="cells")
+    for b in range(2):
+        lo, hi = X[b].amin(0), X[b].amax(0)
+        axes = [(lo[p] + (torch.arange(3, dtype=DT) + 0.5) * (hi[p] - lo[p]) / 3).tolist() for p in range(2)]
+        want = torch.tensor(sorted(itertools.product(*axes)), dtype=DT)
+        got = torch.tensor(sorted(map(tuple, basis.centres[b].tolist())), dtype=DT)
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+        C = basis.centres[b]
+        D = torch.cdist(C, C)
+        torch.testing.assert_close(basis.width[b], D.sum() / (9 * 8), rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="cells"):
+        RBFBasis.fit(X, 8, centres="cells")
+
+
+@pytest.mark.parametrize("kind,M,P", [("grid", 16, 2), ("cells", 16, 2), ("kmeans", 12, 3), ("grid", 8, 3)])
 def test_rows_sum_to_one_and_positive(kind, M, P):
     X = _data(2, 80, P, seed=4)
     basis = RBFBasis.fit(X, M, centres=kind, seed=1)

@@ -618,7 +618,8 @@ def learn_constraints(
         U: actions ``(N, Q)`` (or ``(B, N, Q)``).
         ns_basis: RBFs of ``u~_ns`` (paper: 16 for the toy), or ``"auto"`` (held-out eq. 6).
         constraint_basis: RBFs of the row angles; ``1`` gives state-independent rows.
-        centres: ``"auto"`` (grid for ``P <= 2``, else k-means), ``"grid"`` or ``"kmeans"``.
+        centres: ``"auto"`` (grid for ``P <= 2``, else k-means), ``"grid"`` (from edge to edge
+            of the data's box), ``"cells"`` (a grid of cell midpoints) or ``"kmeans"``.
         max_rank: most rows (default ``Q``).
         null_space_component: a precomputed ``u~_ns`` ``(N, Q)``; step 1 is skipped.
         features: ``Phi``: a callable mapping ``X (N, P)`` to candidate rows ``(N, R, Q)``.

@@ -17,7 +17,7 @@ from torch import Tensor, nn
 
 __all__ = ["RBFBasis", "grid_centres", "kmeans_centres"]
 
-CENTRES = ("auto", "grid", "kmeans")
+CENTRES = ("auto", "grid", "cells", "kmeans")
 
 # Lengths within [2**-40, 2**40] are used as given; outside it (X in 1e-30 m, say) distances are
 # measured in units of a power of two, which is exact, so that squares neither under- nor
@@ -33,12 +33,15 @@ def length_unit(length: Tensor) -> Tensor:
     return torch.where(ok, torch.exp2(torch.where(ok, e, torch.zeros_like(e))), torch.ones_like(length))
 
 
-def grid_centres(X: Tensor, M: int) -> Tensor:
+def grid_centres(X: Tensor, M: int, cells: bool = False) -> Tensor:
     """Centres on a regular grid over the data's bounding box.
 
     Args:
         X: states ``(B, N, P)``.
         M: number of centres; must be ``k**P`` for an integer ``k``.
+        cells: ``False``: ``k`` points per axis from the box's lower to its upper edge (the
+            library's grid); ``True``: the midpoints of ``k`` equal cells per axis (no centre on
+            the box's boundary; spacing ``span / k`` instead of ``span / (k - 1)``).
 
     Returns:
         centres ``(B, M, P)``.
@@ -46,11 +49,14 @@ def grid_centres(X: Tensor, M: int) -> Tensor:
     P = X.shape[-1]
     k = round(M ** (1.0 / P))
     if k**P != M:
-        raise ValueError(f"centres='grid' needs M = k**P basis functions; got M={M} for P={P}")
+        raise ValueError(f"centres='grid' or 'cells' needs M = k**P basis functions; got M={M} for P={P}")
     lo, hi = X.amin(dim=-2), X.amax(dim=-2)  # (B, P)
     # A degenerate axis (constant coordinate) still gets distinct, harmless centres.
     span = torch.where(hi - lo > 0, hi - lo, torch.ones_like(hi))
-    t = torch.linspace(0.0, 1.0, k, dtype=X.dtype, device=X.device) if k > 1 else X.new_full((1,), 0.5)
+    if cells:
+        t = (torch.arange(k, dtype=X.dtype, device=X.device) + 0.5) / k
+    else:
+        t = torch.linspace(0.0, 1.0, k, dtype=X.dtype, device=X.device) if k > 1 else X.new_full((1,), 0.5)
     unit = torch.cartesian_prod(*([t] * P)).reshape(M, P)  # (M, P) in [0, 1]^P
     return lo[:, None, :] + span[:, None, :] * unit
 
@@ -154,7 +160,8 @@ class RBFBasis(nn.Module):
         """Place ``M`` centres on the data ``X (B, N, P)`` and set the width.
 
         ``centres="auto"`` takes a grid when ``P <= 2`` and ``M`` is a perfect power, k-means
-        otherwise. The width is ``width_scale`` times the mean distance between centres (§IV).
+        otherwise; ``"cells"`` is the grid of cell midpoints (see :func:`grid_centres`). The
+        width is ``width_scale`` times the mean distance between centres (§IV).
         """
         if centres not in CENTRES:
             raise ValueError(f"centres must be one of {CENTRES}, got {centres!r}")
@@ -169,7 +176,10 @@ class RBFBasis(nn.Module):
         span = (X.amax(-2) - X.amin(-2)).amax(-1)
         unit = length_unit(torch.where(span > 0, span, X.abs().amax((-1, -2))))[:, None, None]
         Z = X / unit  # k-means and the width in units where squares are representable
-        C = grid_centres(Z, M) if kind == "grid" else kmeans_centres(Z, M, seed=seed)
+        if kind in ("grid", "cells"):
+            C = grid_centres(Z, M, cells=kind == "cells")
+        else:
+            C = kmeans_centres(Z, M, seed=seed)
         width = mean_centre_distance(C) * width_scale
         width = torch.where(width > 0, width, torch.ones_like(width))
         return cls(C * unit, width * unit[:, 0, 0])

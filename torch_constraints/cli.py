@@ -519,7 +519,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument(
         "--constraint-basis", type=_basis, default=16, metavar="M", help="RBFs of the rows, or 'auto'"
     )
-    f.add_argument("--centres", choices=("auto", "grid", "kmeans"), default="auto", help="RBF centres")
+    f.add_argument(
+        "--centres", choices=("auto", "grid", "cells", "kmeans"), default="auto", help="RBF centres"
+    )
     f.add_argument("--max-rank", type=_nonneg_int, default=None, metavar="S", help="most rows (default Q)")
     f.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     f.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")

@@ -159,7 +159,7 @@ class Trainer:
             ``"auto"``).
         constraint_width: RBF width of the row angles as a factor of the mean distance
             between centres (the paper's choice: 1).
-        centres: ``"auto"``, ``"grid"`` or ``"kmeans"``.
+        centres: ``"auto"``, ``"grid"``, ``"cells"`` or ``"kmeans"`` (see :meth:`RBFBasis.fit`).
         max_rank: most rows to try (default: ``Q``, or ``min(R, Q)`` with features).
         objective: ``"eq8"`` (default; eq. 12 with features) or ``"eq10"`` to fit rows; the
             rank is always chosen by eq. (10). Eq. (8) is Algorithm 2's: with eq. (10) the best
