@@ -496,7 +496,8 @@ class Trainer:
             short = (p.norm(dim=-1).amin(-1) < 1e-3).view(B, C)
             cost = torch.where(short & ~short.all(1, keepdim=True), math.inf, cost)
         best = cost.argmin(1)
-        return W.view(B, C, *W.shape[1:])[torch.arange(B), best], cost[torch.arange(B), best]
+        ar = torch.arange(B, device=best.device)
+        return W.view(B, C, *W.shape[1:])[ar, best], cost[ar, best]
 
     def _row_cost(self, beta, W, Uns, Uts, prev, Phi, weight):
         """Eq. (10) after adding the row ``W`` (per problem, weighted points)."""
