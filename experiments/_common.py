@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import platform
 import time
 from pathlib import Path
@@ -56,6 +57,27 @@ def write(name: str, text: str) -> Path:
     path.write_text(text)
     print(f"wrote {path}")
     return path
+
+
+def parse_args(ap: argparse.ArgumentParser, argv, threads: int) -> argparse.Namespace:
+    """``ap.parse_args(argv)`` with ``--threads`` added and applied (``torch.set_num_threads``).
+
+    The default is the thread count the committed results file was made with: results change
+    at the rounding level with it, and Algorithm 2's arm rows follow such changes chaotically
+    (README, `fig5_sensitivity.md`), so the command a results file names reproduces it only
+    with the same count — whatever the machine's core count.
+    """
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=threads,
+        help=f"torch threads (default {threads}: as the committed results)",
+    )
+    args = ap.parse_args(argv)
+    if args.threads < 1:
+        ap.error(f"--threads must be at least 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
+    return args
 
 
 def warm_up() -> None:

@@ -29,7 +29,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from _common import RESULTS, Timer, fmt, g, machine, warm_up, write  # noqa: E402
+from _common import RESULTS, Timer, fmt, g, machine, parse_args, warm_up, write  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 import torch_constraints as tc  # noqa: E402
@@ -309,9 +309,7 @@ def main(argv=None) -> None:
     ap.add_argument("--out", default="ar10")
     # One thread: on a busy 2-core machine two intra-op threads made FK and the solvers up to
     # 10x slower (as tests/conftest.py notes); batching trials uses the core well enough.
-    ap.add_argument("--threads", type=int, default=1)
-    args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    args = parse_args(ap, argv, threads=1)
     warm_up()
     hand = AR10Hand()
     with Timer() as t_gen:

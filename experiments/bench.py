@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 import torch
-from _common import Timer, machine, warm_up, write
+from _common import Timer, machine, parse_args, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
@@ -125,6 +125,7 @@ def scaling(sizes, device=None) -> list[dict]:
     out = []
     for n in sizes:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--scale-child", str(int(n))]
+        cmd += ["--threads", str(torch.get_num_threads())]
         if device is not None:
             cmd += ["--device", device]
         res = subprocess.run(cmd, capture_output=True, text=True, check=True)
@@ -158,7 +159,7 @@ def main(argv=None) -> None:
     ap.add_argument("--skip-table2", action="store_true")
     ap.add_argument("--out", default="bench.md")
     ap.add_argument("--scale-child", type=int, default=None, help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv, threads=2)
     if args.scale_child is not None:
         print(json.dumps(scale_child(args.scale_child, args.device)))
         return

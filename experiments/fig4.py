@@ -15,7 +15,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from _common import RESULTS, Timer, evaluate, g, machine, warm_up, write  # noqa: E402
+from _common import RESULTS, Timer, evaluate, g, machine, parse_args, warm_up, write  # noqa: E402
 
 import torch_constraints as tc  # noqa: E402
 from torch_constraints.systems import toy  # noqa: E402
@@ -44,7 +44,7 @@ def band(ax, x, errs, label, color):
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=50)
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv, threads=1)
     warm_up()
     with Timer() as t:
         by_n = [trial_errors(n, 0.0, args.trials, 100 + i) for i, n in enumerate(SIZES)]

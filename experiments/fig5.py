@@ -24,7 +24,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from _common import RESULTS, Timer, evaluate, g, machine, warm_up, write  # noqa: E402
+from _common import RESULTS, Timer, evaluate, g, machine, parse_args, warm_up, write  # noqa: E402
 
 import torch_constraints as tc  # noqa: E402
 from torch_constraints import control  # noqa: E402
@@ -148,7 +148,7 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=50, help="rollout steps (default 50, as in training)")
     ap.add_argument("--cache", type=Path, default=None, help="save/load the learnt models here")
     ap.add_argument("--quick", action="store_true", help="smoke test: few RBFs, results not the paper's")
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv, threads=1)
     args.learn_seconds, args.loaded = 0.0, False
     torch.set_printoptions(precision=4)
     arm = PlanarArm()

@@ -12,8 +12,10 @@ Writes ``experiments/results/fig5_sensitivity.md``.
 
 from __future__ import annotations
 
+import argparse
+
 import torch
-from _common import Timer, g, machine, warm_up, write
+from _common import Timer, g, machine, parse_args, warm_up, write
 from fig5 import (
     CRITERION,
     LABEL,
@@ -41,7 +43,8 @@ SETTINGS = [  # label, learn_constraints options of the rows (Fig. 5 / Table II:
 ]
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    parse_args(argparse.ArgumentParser(description=__doc__.splitlines()[0]), argv, threads=2)
     warm_up()
     arm = PlanarArm()
     rows, flips = [], []

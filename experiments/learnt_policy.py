@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, fmt, machine, warm_up, write
+from _common import Timer, fmt, machine, parse_args, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints import control
@@ -121,7 +121,7 @@ def main(argv=None) -> None:
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--ar10-trials", type=int, default=3)
     ap.add_argument("--out", default="learnt_policy.md")
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv, threads=1)
     warm_up()
     with Timer() as total:
         pol_rows = toy_policies(args.trials)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, fmt, g, machine, warm_up, write
+from _common import Timer, fmt, g, machine, parse_args, warm_up, write
 from table2 import LABEL, N_STEPS, N_TRAJ, PAPER_NPPE_MEAN, Batch
 
 import torch_constraints as tc
@@ -63,7 +63,7 @@ def noisy_toy(noise: float = 0.05, trials: int = 6) -> list[str]:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=10)
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv, threads=2)
     warm_up()
     arm = PlanarArm()
     groups = torch.arange(N_TRAJ * N_STEPS) // N_STEPS

@@ -17,8 +17,10 @@ of beta: a closed form, free of local minima and of eq. (6). Writes
 
 from __future__ import annotations
 
+import argparse
+
 import torch
-from _common import Timer, evaluate, g, machine, warm_up, write
+from _common import Timer, evaluate, g, machine, parse_args, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.basis import RBFBasis
@@ -49,7 +51,8 @@ def tilts(model: tc.LearnedConstraints, data) -> tuple[torch.Tensor, torch.Tenso
     return torch.asin((row * n).sum(-1).abs().clamp(max=1)), rot.abs()
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    parse_args(argparse.ArgumentParser(description=__doc__.splitlines()[0]), argv, threads=2)
     warm_up()
     train = toy.generate("sinusoidal", 150, trials=50, seed=toy.POLICIES.index("sinusoidal"))
     test = toy.generate("sinusoidal", 150, trials=50, seed=1002, theta=train.theta)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-from _common import Timer, evaluate, g, machine, warm_up, write
+from _common import Timer, evaluate, g, machine, parse_args, warm_up, write
 from bench import machine_probe
 
 import torch_constraints as tc
@@ -34,7 +34,7 @@ CONFIGS = [
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv, threads=2)
     warm_up()
     data = []
     for i, policy in enumerate(toy.POLICIES):

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, evaluate, fmt, g, machine, warm_up, write
+from _common import Timer, evaluate, fmt, g, machine, parse_args, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
@@ -38,7 +38,7 @@ def run(policy: str, trials: int, seed: int, **options):
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=50)
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv, threads=2)
     warm_up()
     rows, total, all_ok, n_trials = [], 0.0, [], 0
     configs = [(p, {}, "paper settings (M = 16)") for p in toy.POLICIES]

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, fmt, machine, warm_up, write
+from _common import Timer, fmt, machine, parse_args, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
@@ -98,7 +98,7 @@ def main(argv=None) -> None:
     ap.add_argument("--batch", type=int, default=10, help="trials per batched call")
     ap.add_argument("--dt", type=float, default=None, help="Euler step (default: PlanarArm's)")
     ap.add_argument("--out", default="table2.md")
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv, threads=1)
     warm_up()
     arm = PlanarArm() if args.dt is None else PlanarArm(dt=args.dt)
     rows, checks, total = [], [], 0.0
