@@ -7,12 +7,20 @@ the same step-1 estimate u~_ns (so NNCE is shared, as in the paper). Validation 
 out whole trajectories (``groups``). The trials of a task space are learnt in batched calls.
 Writes ``experiments/results/table2.md``.
 
-    python experiments/table2.py [--trials 50] [--batch 10]
+    python experiments/table2.py [--trials 50] [--batch 10] [--cache DIR] [--selections xz ...]
+
+A run takes ~2 h on one thread. With ``--cache DIR`` every finished batch is stored under a key
+of the library's source, the torch version, the threads and these options, and reused by a
+later run with the same key: so a run can be split over processes (``--selections``) or
+resumed, and the table is written once all batches are there (``--selections`` alone writes
+nothing).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+from pathlib import Path
 
 import torch
 from _common import Timer, fmt, machine, parse_args, warm_up, write
@@ -42,8 +50,20 @@ class Batch:
             setattr(self, key, stack(datas, key))
 
 
-def run(arm: PlanarArm, selection: str, trials: range, batch: int):
-    """Both methods on ``trials`` of one task space; returns per-trial errors, ranks, seconds."""
+def cache_key(args) -> str:
+    """What a cached batch depends on: the library's source and URDFs, torch, the threads and
+    the options of this script (a change of any makes every cached batch stale)."""
+    root = Path(tc.__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted([*root.rglob("*.py"), *(root.parent / "urdf").glob("*.urdf"), Path(__file__)]):
+        h.update(f.read_bytes())
+    h.update(f"{torch.__version__} {torch.get_num_threads()} {args.batch} {args.dt}".encode())
+    return h.hexdigest()[:16]
+
+
+def run(arm: PlanarArm, selection: str, trials: range, batch: int, cache: Path | None = None):
+    """Both methods on ``trials`` of one task space; returns per-trial errors, ranks, seconds.
+    With ``cache`` (a folder) finished batches are loaded from and saved to it."""
     groups = torch.arange(N_TRAJ * N_STEPS) // N_STEPS  # trajectory index of every sample
 
     def phi(X):  # candidate rows: the task Jacobian, rows (x, z, psi)
@@ -53,6 +73,15 @@ def run(arm: PlanarArm, selection: str, trials: range, batch: int):
     seconds = {"step1": 0.0, "a": 0.0, "λ": 0.0}
     for start in range(trials.start, trials.stop, batch):
         ids = range(start, min(start + batch, trials.stop))
+        path = None if cache is None else cache / f"{selection}_{ids.start}-{ids.stop - 1}.pt"
+        if path is not None and path.is_file():
+            got = torch.load(path)
+            for key in out:
+                out[key].append(got["errors"][key])
+            for key in seconds:
+                seconds[key] += got["seconds"][key]
+            print(f"  {selection} trials {ids.start}-{ids.stop - 1}: from {path}", flush=True)
+            continue
         train = Batch([arm.generate(selection, N_TRAJ, N_STEPS, seed=2 * i) for i in ids])
         test = Batch([arm.generate(selection, N_TRAJ, N_STEPS, seed=2 * i + 1) for i in ids])
         with Timer() as t1:
@@ -69,11 +98,19 @@ def run(arm: PlanarArm, selection: str, trials: range, batch: int):
         seconds["a"] += ta.seconds
         seconds["λ"] += tl.seconds
         nnce = tc.nnce(test.u_ns, ns.null_space_component(test.X), test.U)
+        done = {}
         for key, model in (("a", model_a), ("λ", model_l)):
             e = evaluate_projection(model, test)
             e["NNCE"] = nnce
             e["rank"] = model.ranks
             out[key].append(e)
+            done[key] = e
+        if path is not None:
+            secs = {"step1": t1.seconds, "a": ta.seconds, "λ": tl.seconds}
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            torch.save({"errors": done, "seconds": secs}, tmp)
+            tmp.replace(path)  # atomic: a killed run leaves no half-written batch
         print(
             f"  {selection} trials {ids.start}-{ids.stop - 1}: step 1 {t1.seconds:.1f} s, "
             f"learn a {ta.seconds:.1f} s, learn λ {tl.seconds:.1f} s",
@@ -98,13 +135,23 @@ def main(argv=None) -> None:
     ap.add_argument("--batch", type=int, default=10, help="trials per batched call")
     ap.add_argument("--dt", type=float, default=None, help="Euler step (default: PlanarArm's)")
     ap.add_argument("--out", default="table2.md")
+    ap.add_argument("--cache", type=Path, default=None, help="folder of finished batches (resume, split)")
+    ap.add_argument("--selections", nargs="+", choices=SELECTIONS, default=None, help="only these")
     args = parse_args(ap, argv, threads=1)
     warm_up()
     arm = PlanarArm() if args.dt is None else PlanarArm(dt=args.dt)
+    if args.selections is not None and args.cache is None:
+        ap.error("--selections needs --cache (the batches are kept there for the full run)")
+    cache = None if args.cache is None else args.cache / cache_key(args)
+    if args.selections is not None:
+        for sel in args.selections:
+            run(arm, sel, range(args.trials), args.batch, cache)
+        print("--selections: batches done; run without it to write the table")
+        return
     rows, checks, total = [], [], 0.0
     per_trial = {}
     for sel in SELECTIONS:
-        res, sec = run(arm, sel, range(args.trials), args.batch)
+        res, sec = run(arm, sel, range(args.trials), args.batch, cache)
         total += sum(sec.values())
         per_trial[sel] = {k: v / args.trials for k, v in sec.items()}
         paper = PAPER[sel]
