@@ -5,8 +5,9 @@ Step 1 ranks every start (least-squares regression, a perturbation of it, projec
 at every RBF width (4) by held-out eq. (6) after ``select_iter`` LM iterations: 16 candidate
 fits per problem, about two thirds of a Table I call. Here Table I (paper settings, the seeds
 of ``table1.py``, 150 trials) is rerun with fewer iterations (``select_iter``) or fewer starts
-(``ns_restarts=1``), each configuration timed over the three batched calls (best of
-``--repeats``). Writes ``experiments/results/step1_budget.md``.
+(``ns_restarts=1``), or by successive halving (``select_keep``: all candidates a third of the
+iterations, then only the best few the rest), each configuration timed over the three batched
+calls (best of ``--repeats``). Writes ``experiments/results/step1_budget.md``.
 
     python experiments/step1_budget.py [--repeats 3]
 """
@@ -28,6 +29,9 @@ CONFIGS = [
     ("select_iter = 10", {"select_iter": 10}),
     ("ns_restarts = 1", {"ns_restarts": 1}),
     ("select_iter = 15, ns_restarts = 1", {"select_iter": 15, "ns_restarts": 1}),
+    ("successive halving, select_keep = 4", {"select_keep": 4}),
+    ("successive halving, select_keep = 2", {"select_keep": 2}),
+    ("successive halving, select_keep = 1", {"select_keep": 1}),
 ]
 
 
@@ -42,10 +46,12 @@ def main(argv=None) -> None:
         test = toy.generate(policy, 150, trials=50, seed=1000 + i, theta=train.theta)
         data.append((train, test))
     before = machine_probe()
-    rows, base = [], None
-    for label, kw in CONFIGS:
-        best, cells = float("inf"), []
-        for rep in range(args.repeats):
+    # Repeats interleaved (all configurations once, then again): the machine's drift within
+    # the run then reaches every configuration alike.
+    best = {label: float("inf") for label, _ in CONFIGS}
+    cells = {}
+    for rep in range(args.repeats):
+        for label, kw in CONFIGS:
             total = 0.0
             for train, test in data:
                 with Timer() as t:
@@ -54,21 +60,27 @@ def main(argv=None) -> None:
                 if rep == 0:  # deterministic: the errors of one repeat are those of all
                     e = evaluate(model, test)["NPPE"] * 100
                     ok = (model.ranks == 1).float().mean().item()
-                    cells.append(f"{g(e.median())} / {g(e.mean())} | {ok:.0%}")
-            best = min(best, total)
-        base = base or best
-        print(f"{label:40s} {best:.2f} s  " + "  ".join(cells), flush=True)
-        rows.append(f"| {label} | {best:.2f} ({best / base:.0%}) | {' | '.join(cells)} |")
+                    cells.setdefault(label, []).append(f"{g(e.median())} / {g(e.mean())} | {ok:.0%}")
+            best[label] = min(best[label], total)
+            print(f"{label:40s} {total:.2f} s  " + "  ".join(cells[label]), flush=True)
+    base = best[CONFIGS[0][0]]
+    rows = [
+        f"| {label} | {best[label]:.2f} ({best[label] / base:.0%}) | {' | '.join(cells[label])} |"
+        for label, _ in CONFIGS
+    ]
     after = machine_probe()
     text = f"""# Table I against step 1's model-selection budget
 
 Table I with the paper's settings (M = 16 both steps; `table1.py`'s data and seeds, 3 × 50
-trials, one batched call per policy). Seconds: the three calls, best of {args.repeats} (share
-of the defaults' time); NPPE ×10⁻² on test data, median / mean, and the correct-rank rate.
+trials, one batched call per policy). Seconds: the three calls, best of {args.repeats} repeats
+interleaved over the configurations (share of the defaults' time); NPPE ×10⁻² on test data,
+median / mean, and the correct-rank rate.
 Made by `python experiments/step1_budget.py` ({machine()}). Machine probe (see `bench.md`):
 {before[0]:.0f} GFLOP/s before, {after[0]:.0f} after. Compare the rows with each other, not with
 other files' seconds; even so the shares move by up to ~15 % between runs of this script on
-these shared machines (`ns_restarts = 1`: 81 % and 96 % in two runs).
+these shared machines (`ns_restarts = 1`: 81 % and 96 % in two runs before the repeats were interleaved).
+Successive halving (`select_keep = k`): every candidate gets `select_iter // 3` = 10
+iterations, then only each problem's k best by held-out eq. (6) go on to 30.
 
 | step-1 selection | seconds | linear NPPE | rank | limit cycle NPPE | rank | sinusoidal NPPE | rank |
 |---|---|---|---|---|---|---|---|

@@ -279,6 +279,9 @@ def test_other_bad_keywords(xu):
     for bad in (-1e-4, "foo", True, float("nan"), [1e-4]):
         with pytest.raises(ValueError, match="row_ridge"):
             tc.learn_constraints(X, U, row_ridge=bad)
+    for bad in (0, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="select_keep"):
+            tc.learn_constraints(X, U, select_keep=bad)
 
 
 def test_prediction_input_checks(model, data):

@@ -226,6 +226,19 @@ def test_row_ridge_auto_per_problem_equals_fixed_ridges():
         torch.testing.assert_close(auto[b].projection(tr.X[b]), one.projection(tr.X[b]), atol=1e-6, rtol=0)
 
 
+def test_successive_halving_of_step1_candidates():
+    """``select_keep``: keeping every candidate is the plain selection (the same model); keeping
+    two still recovers a known constant constraint."""
+    tr = toy.generate("limit_cycle", 150, trials=4, seed=6)
+    te = toy.generate("limit_cycle", 150, trials=4, seed=7, theta=tr.theta)
+    plain = tc.learn_constraints(tr.X, tr.U)
+    every = tc.learn_constraints(tr.X, tr.U, select_keep=16)  # 4 widths x 4 starts
+    assert torch.equal(plain.projection(te.X), every.projection(te.X))
+    two = tc.learn_constraints(tr.X, tr.U, select_keep=2)
+    assert two.ranks.tolist() == [1] * 4
+    assert float(nppe(te.N, two.projection(te.X), te.pi, te.U).max()) < 1e-5
+
+
 # --------------------------------------------------------------------------- other paths
 def test_precomputed_null_space_component(toy_linear):
     train, test, _ = toy_linear

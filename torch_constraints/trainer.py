@@ -135,6 +135,13 @@ def _merge(seqs: dict, choice: Tensor) -> dict:
     return out
 
 
+def _held_out_eq6(beta: Tensor, U: Tensor, W: Tensor, val: Tensor) -> Tensor:
+    """Mean eq. (6) residual ``(B,)`` of ``u_ns = beta W`` on the points weighted by ``val``
+    (``inf`` where it is not finite)."""
+    r = NullSpaceResidual(U)(beta @ W, slice(None))[..., 0]
+    return torch.nan_to_num((r.square() * val).sum(-1) / val.sum(-1).clamp_min(1), nan=math.inf)
+
+
 def _whitening(beta: Tensor, weight: Tensor | None, rtol: float = 1e-7) -> tuple[Tensor, Tensor]:
     """``T (B, M, M)`` with orthonormal columns of ``sqrt(w) beta T`` and its (pseudo-)inverse;
     directions with singular values below ``rtol`` of the largest are dropped."""
@@ -179,6 +186,10 @@ class Trainer:
             ``rank_rel_tol`` of its current value *and* ``rank_abs_tol`` of ``sum ||u||^2``.
         max_iter: iteration bound of every solve.
         select_iter: iteration bound of the step-1 fits that only rank candidates.
+        select_keep: ``None`` (default): every step-1 candidate gets ``select_iter`` iterations.
+            An int ``k``: successive halving — all get ``select_iter // 3``, then only each
+            problem's ``k`` best by held-out eq. (6) continue to ``select_iter`` (the others
+            cannot win). See ``experiments/step1_budget.py`` for what it saves and costs.
         select_points: model selection (step-1 width and start, row model) uses a seeded
             subsample of this many points (whole groups) when ``N`` is larger; final fits use
             all points (see :meth:`_selection_points`). ``None``: always all points. Keep it
@@ -216,6 +227,7 @@ class Trainer:
         val_frac: float = 0.2,
         max_iter: int = 100,
         select_iter: int = 30,
+        select_keep: int | None = None,
         select_points: int | None = 2500,
         polish_iter: int = 20,
         ns_folds: int = 1,
@@ -249,7 +261,12 @@ class Trainer:
         self.rank_abs_tol = rank_abs_tol
         self.val_frac = val_frac
         self.max_iter = max_iter
+        if select_keep is not None and (
+            isinstance(select_keep, bool) or not isinstance(select_keep, numbers.Integral) or select_keep < 1
+        ):
+            raise ValueError(f"select_keep must be a positive int or None, got {select_keep!r}")
         self.select_iter = select_iter
+        self.select_keep = select_keep
         self.select_points = select_points
         self.polish_iter = polish_iter
         self.ns_folds = ns_folds
@@ -392,16 +409,27 @@ class Trainer:
             trc = rep(tr, C)
             _, W0 = self._ns_starts(beta, Uc, trc, R)
             Rs = W0.shape[1]
+            bR, UR, tR, vr = rep(beta, Rs), rep(Uc, Rs), rep(trc, Rs), rep(rep(va, C), Rs)
+
             # Ranking the candidates needs no tight convergence: the winner is polished below.
-            W, _ = self._ns_solve(
-                rep(beta, Rs), rep(Uc, Rs), W0.reshape(B * C * Rs, M, Q), rep(trc, Rs), self.select_iter
-            )
-            r = NullSpaceResidual(rep(Uc, Rs))(rep(beta, Rs) @ W, slice(None))[..., 0]
-            vr = rep(rep(va, C), Rs)
-            sc = torch.nan_to_num((r.square() * vr).sum(-1) / vr.sum(-1).clamp_min(1), nan=math.inf)
+            keep = self.select_keep
+            halving = keep is not None and keep < C * Rs and self.select_iter >= 3
+            it1 = self.select_iter // 3 if halving else self.select_iter
+            W, _ = self._ns_solve(bR, UR, W0.reshape(B * C * Rs, M, Q), tR, it1)
+            sc = _held_out_eq6(bR, UR, W, vr)
+            if halving:  # successive halving: only each problem's `keep` best go on
+                en = ((bR @ W).square().sum(-1) * tR).sum(-1).view(B, C * Rs)
+                low = en < 0.25 * en.median(1, keepdim=True).values  # the collapse rule below
+                rank_sc = torch.where(low & ~low.all(1, keepdim=True), math.inf, sc.view(B, C * Rs))
+                top = rank_sc.topk(keep, dim=1, largest=False).indices
+                idx = (torch.arange(B, device=top.device)[:, None] * (C * Rs) + top).flatten()
+                W_top, _ = self._ns_solve(bR[idx], UR[idx], W[idx], tR[idx], self.select_iter - it1)
+                W = W.index_copy(0, idx, W_top)
+                sc_top = _held_out_eq6(bR[idx], UR[idx], W_top, vr[idx])
+                sc = torch.full_like(sc, math.inf).index_copy(0, idx, sc_top)
             Ws.append(W.view(B, C * Rs, M, Q))
             scores.append(sc.view(B, C * Rs))
-            energies.append(((rep(beta, Rs) @ W).square().sum(-1) * rep(trc, Rs)).sum(-1).view(B, C * Rs))
+            energies.append(((bR @ W).square().sum(-1) * tR).sum(-1).view(B, C * Rs))
         R = Rs
         fold_scores = torch.stack(scores)  # (F, B, C*R)
         score, energy = fold_scores.mean(0), torch.stack(energies).mean(0)
