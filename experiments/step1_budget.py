@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import argparse
 
+import torch
 from _common import Timer, evaluate, g, machine, parse_args, warm_up, write
 from bench import machine_probe
+from table2 import N_STEPS, N_TRAJ, Batch
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
+from torch_constraints.systems.planar_arm import PlanarArm
 
 CONFIGS = [
     ("defaults (select_iter = 30, ns_restarts = 2)", {}),
@@ -35,9 +38,34 @@ CONFIGS = [
 ]
 
 
+ARM_CONFIGS = [CONFIGS[0], CONFIGS[2], CONFIGS[7]]  # defaults, select_iter 15, select_keep 2
+
+
+def arm_step1(trials: int) -> list[str]:
+    """Step 1 of Table II's first ``trials`` (x, z) trials (its data, seeds and options) under
+    ``ARM_CONFIGS``: seconds of the batched call and test NNCE."""
+    arm = PlanarArm()
+    groups = torch.arange(N_TRAJ * N_STEPS) // N_STEPS
+    train = Batch([arm.generate("xz", N_TRAJ, N_STEPS, seed=2 * i) for i in range(trials)])
+    test = Batch([arm.generate("xz", N_TRAJ, N_STEPS, seed=2 * i + 1) for i in range(trials)])
+    rows, base = [], None
+    for label, kw in ARM_CONFIGS:
+        with Timer() as t:
+            ns = tc.learn_constraints(
+                train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups, **kw
+            )
+        e = tc.nnce(test.u_ns, ns.null_space_component(test.X), test.U) * 100
+        base = base or t.seconds
+        print(f"arm step 1, {label}: {t.seconds:.1f} s, NNCE {g(e.median())} / {g(e.mean())}", flush=True)
+        share = t.seconds / base
+        rows.append(f"| {label} | {t.seconds:.1f} ({share:.0%}) | {g(e.median())} / {g(e.mean())} |")
+    return rows
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--arm-trials", type=int, default=5, help="Table II (x, z) trials for step 1")
     args = parse_args(ap, argv, threads=2)
     warm_up()
     data = []
@@ -68,6 +96,7 @@ def main(argv=None) -> None:
         f"| {label} | {best[label]:.2f} ({best[label] / base:.0%}) | {' | '.join(cells[label])} |"
         for label, _ in CONFIGS
     ]
+    arm_rows = arm_step1(args.arm_trials)
     after = machine_probe()
     text = f"""# Table I against step 1's model-selection budget
 
@@ -85,6 +114,17 @@ iterations, then only each problem's k best by held-out eq. (6) go on to 30.
 | step-1 selection | seconds | linear NPPE | rank | limit cycle NPPE | rank | sinusoidal NPPE | rank |
 |---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
+
+Step 1 of the arm (Table II's first {args.arm_trials} (x, z) trials, its options: 100 k-means
+RBFs, 2 500 points, groups by trajectory; one batched call, seconds once; test NNCE ×10⁻²,
+median / mean; Table II's 50 trials: 0.157 / 0.223):
+
+| step-1 selection | seconds | NNCE |
+|---|---|---|
+{chr(10).join(arm_rows)}
+
+On the arm the smaller budgets cost step 1 itself: NNCE about doubles (the 100-RBF fits need
+the iterations that the toy's 16-RBF fits do not), so none of them is a default there either.
 
 Issue targets on the medians: linear ≤ 1e-5 ×10⁻² (1e-7 absolute), limit cycle ≤ 0.002,
 sinusoidal ≤ 0.5; correct rank ≥ 98 %. Table I ≤ 3 s (issue 5) from the defaults' 4.13 s in
