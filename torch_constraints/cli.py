@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+from .basis import CENTRES
+
 PROG = "torch-constraints"
 #: The repository's experiment scripts (present in a source checkout / editable install).
 EXPERIMENTS_DIR = Path(__file__).resolve().parents[1] / "experiments"
@@ -519,9 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument(
         "--constraint-basis", type=_basis, default=16, metavar="M", help="RBFs of the rows, or 'auto'"
     )
-    f.add_argument(
-        "--centres", choices=("auto", "grid", "cells", "kmeans"), default="auto", help="RBF centres"
-    )
+    f.add_argument("--centres", choices=CENTRES, default="auto", help="RBF centres")
     f.add_argument("--max-rank", type=_nonneg_int, default=None, metavar="S", help="most rows (default Q)")
     f.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     f.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")

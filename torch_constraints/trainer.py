@@ -142,6 +142,19 @@ def _held_out_eq6(beta: Tensor, U: Tensor, W: Tensor, val: Tensor) -> Tensor:
     return torch.nan_to_num((r.square() * val).sum(-1) / val.sum(-1).clamp_min(1), nan=math.inf)
 
 
+def _energy(beta: Tensor, W: Tensor, w: Tensor) -> Tensor:
+    """``sum_n w_n ||u_ns(x_n)||^2`` ``(B,)`` of ``u_ns = beta W``."""
+    return ((beta @ W).square().sum(-1) * w).sum(-1)
+
+
+def _lose_collapsed(score: Tensor, energy: Tensor) -> Tensor:
+    """``score (B, K)`` of step-1 candidates with ``inf`` for fits that collapsed towards the
+    trivial minimiser ``u_ns -> 0`` (under a quarter of the median candidate's energy), unless
+    every candidate of the problem did."""
+    collapsed = energy < 0.25 * energy.median(1, keepdim=True).values
+    return torch.where(collapsed & ~collapsed.all(1, keepdim=True), math.inf, score)
+
+
 def _whitening(beta: Tensor, weight: Tensor | None, rtol: float = 1e-7) -> tuple[Tensor, Tensor]:
     """``T (B, M, M)`` with orthonormal columns of ``sqrt(w) beta T`` and its (pseudo-)inverse;
     directions with singular values below ``rtol`` of the largest are dropped."""
@@ -244,11 +257,11 @@ class Trainer:
         self.max_rank = max_rank
         self.objective = objective
         self.row_model = row_model
-        if not isinstance(row_ridge, str) and (
-            isinstance(row_ridge, bool) or not isinstance(row_ridge, numbers.Real) or not row_ridge >= 0
-        ):
-            raise ValueError(f"row_ridge must be a number >= 0 or 'auto', got {row_ridge!r}")
-        if isinstance(row_ridge, str) and row_ridge != "auto":
+        if isinstance(row_ridge, str):
+            ok = row_ridge == "auto"
+        else:
+            ok = not isinstance(row_ridge, bool) and isinstance(row_ridge, numbers.Real) and row_ridge >= 0
+        if not ok:
             raise ValueError(f"row_ridge must be a number >= 0 or 'auto', got {row_ridge!r}")
         self.row_ridge = row_ridge
         self._ridges: Tensor | None = None  # per-problem row ridges while row_ridge="auto" fits
@@ -418,9 +431,7 @@ class Trainer:
             W, _ = self._ns_solve(bR, UR, W0.reshape(B * C * Rs, M, Q), tR, it1)
             sc = _held_out_eq6(bR, UR, W, vr)
             if halving:  # successive halving: only each problem's `keep` best go on
-                en = ((bR @ W).square().sum(-1) * tR).sum(-1).view(B, C * Rs)
-                low = en < 0.25 * en.median(1, keepdim=True).values  # the collapse rule below
-                rank_sc = torch.where(low & ~low.all(1, keepdim=True), math.inf, sc.view(B, C * Rs))
+                rank_sc = _lose_collapsed(sc.view(B, C * Rs), _energy(bR, W, tR).view(B, C * Rs))
                 top = rank_sc.topk(keep, dim=1, largest=False).indices
                 idx = (torch.arange(B, device=top.device)[:, None] * (C * Rs) + top).flatten()
                 W_top, _ = self._ns_solve(bR[idx], UR[idx], W[idx], tR[idx], self.select_iter - it1)
@@ -429,12 +440,11 @@ class Trainer:
                 sc = torch.full_like(sc, math.inf).index_copy(0, idx, sc_top)
             Ws.append(W.view(B, C * Rs, M, Q))
             scores.append(sc.view(B, C * Rs))
-            energies.append(((bR @ W).square().sum(-1) * tR).sum(-1).view(B, C * Rs))
+            energies.append(_energy(bR, W, tR).view(B, C * Rs))
         R = Rs
         fold_scores = torch.stack(scores)  # (F, B, C*R)
         score, energy = fold_scores.mean(0), torch.stack(energies).mean(0)
-        collapsed = energy < 0.25 * energy.median(1, keepdim=True).values
-        score = torch.where(collapsed & ~collapsed.all(1, keepdim=True), math.inf, score)
+        score = _lose_collapsed(score, energy)
         # Near-ties (e.g. u = pi, where every projection start fits eq. (6) exactly) go to the
         # fit that explains most of u: no task structure is invented that the data do not need.
         near = score <= score.amin(1, keepdim=True) * 1.001 + 1e-12
@@ -787,15 +797,8 @@ class Trainer:
                 best, ridge = cand, self._ridges
                 continue
             better = cand["val"] < best["val"]
-            n = max(best["active"].shape[1], cand["active"].shape[1])
-
-            def pad(a, n=n):  # no row past a model's last tried one
-                return torch.cat([a, a.new_zeros(a.shape[0], n - a.shape[1])], 1)
-
-            best = {
-                "active": torch.where(better[:, None], pad(cand["active"]), pad(best["active"])),
-                "val": torch.where(better, cand["val"], best["val"]),
-            }
+            val = torch.where(better, cand["val"], best["val"])
+            best = {**_merge({0: best, 1: cand}, better.long()), "val": val}
             ridge = torch.where(better, self._ridges, ridge)
         return best, ridge
 
