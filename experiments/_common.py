@@ -80,6 +80,15 @@ def parse_args(ap: argparse.ArgumentParser, argv, threads: int) -> argparse.Name
     return args
 
 
+def state_dependent_data():
+    """Train and test sets of Table I's state-dependent check (``table1.py``): a(x) at the angle
+    pi/3 + 0.6 x1 + 0.4 x2, the linear null-space policy, 20 trials of 500 points."""
+    from torch_constraints.systems import toy
+
+    kw = dict(trials=20, constraint="state_dependent")
+    return toy.generate("linear", 500, seed=21, **kw), toy.generate("linear", 500, seed=22, **kw)
+
+
 def warm_up() -> None:
     """One tiny fit, so that one-off library initialisation is not timed."""
     g_ = torch.Generator().manual_seed(0)

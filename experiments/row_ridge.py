@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, fmt, g, machine, parse_args, warm_up, write
+from _common import Timer, fmt, g, machine, parse_args, state_dependent_data, warm_up, write
 from table2 import LABEL, N_STEPS, N_TRAJ, PAPER_NPPE_MEAN, Batch
 
 import torch_constraints as tc
@@ -101,8 +101,7 @@ def main(argv=None) -> None:
                 )
         # The toy constraint that turns with the state (table1.py's check, same data).
         toy_rows = []
-        tr = toy.generate("linear", 500, trials=20, seed=21, constraint="state_dependent")
-        te = toy.generate("linear", 500, trials=20, seed=22, constraint="state_dependent")
+        tr, te = state_dependent_data()
         for ridge in RIDGES:
             model = tc.learn_constraints(tr.X, tr.U, ns_basis=36, row_ridge=ridge)
             e = tc.nppe(te.N, model.projection(te.X), te.pi, te.U)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, evaluate, g, machine, parse_args, warm_up, write
+from _common import Timer, evaluate, g, machine, parse_args, state_dependent_data, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.basis import RBFBasis
@@ -94,8 +94,7 @@ def main(argv=None) -> None:
         tilt = tilts(model, train)[0].median()
         cell_rows.append(f"| {label} | {g(e.median())} | {g(e.mean())} | {ok(model)} | {g(tilt)} |")
     sd_rows = []
-    sd_train = toy.generate("linear", 500, trials=20, seed=21, constraint="state_dependent")
-    sd_test = toy.generate("linear", 500, trials=20, seed=22, constraint="state_dependent")
+    sd_train, sd_test = state_dependent_data()
     for ns in (16, 36):
         cells = []
         for centres in ("grid", "cells"):

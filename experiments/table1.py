@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, evaluate, fmt, g, machine, parse_args, warm_up, write
+from _common import Timer, evaluate, fmt, g, machine, parse_args, state_dependent_data, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
@@ -67,9 +67,8 @@ def main(argv=None) -> None:
         )
     # The same code on a state-dependent constraint: a(x) at the angle pi/3 + 0.6 x1 + 0.4 x2.
     sd_rows = []
+    train, test = state_dependent_data()
     for ns in (16, 36, "auto"):
-        train = toy.generate("linear", 500, trials=20, seed=21, constraint="state_dependent")
-        test = toy.generate("linear", 500, trials=20, seed=22, constraint="state_dependent")
         with Timer() as t:
             model = tc.learn_constraints(train.X, train.U, ns_basis=ns)
         e = evaluate(model, test)
