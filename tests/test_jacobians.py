@@ -63,3 +63,50 @@ def test_null_space_residual_jacobian():
     r, G = res.linearize(z, slice(None))
     assert torch.allclose(r, res(z, slice(None)), atol=1e-14)
     assert torch.allclose(G, _jvp_jacobian(lambda zz: res(zz, slice(None)), z), atol=1e-12)
+
+
+class _Linear:
+    """A residual ``r_n = A_n z_n - c_n`` with ``L`` rows per point (no ``linearize``: the
+    solver's forward-mode path gives ``G``)."""
+
+    def __init__(self, A, c):
+        self.A, self.c = A, c
+
+    def __call__(self, z, sl):
+        return torch.einsum("bnlk,bnk->bnl", self.A[:, sl], z) - self.c[:, sl]
+
+
+@pytest.mark.parametrize("L,K", [(1, 2), (2, 3), (3, 3), (5, 2)])
+@pytest.mark.parametrize("split", ["none", "blocks", "chunks"])
+def test_gauss_newton_matrix_is_explicit_jacobian_product(L, K, split, monkeypatch):
+    """``linearize`` gives cost, ``J^T r`` and ``J^T J`` of the explicitly formed stacked
+    Jacobian, for every assembly path (L = 1, L <= K, L > K) and when points are split into
+    chunks and problems into blocks (tiny budgets)."""
+    from torch_constraints import solvers
+
+    if split == "chunks":
+        monkeypatch.setattr(solvers, "_CHUNK_BYTES", 2000)
+    if split != "none":
+        monkeypatch.setattr(solvers, "_BLOCK_BYTES", 500)
+    g = torch.Generator().manual_seed(7 * L + K)
+    B, N, M = 3, 13, 4
+    beta = torch.rand(B, N, M, dtype=DT, generator=g)
+    A = torch.randn(B, N, L, K, dtype=DT, generator=g)
+    c = torch.randn(B, N, L, dtype=DT, generator=g)
+    weight = torch.rand(B, N, dtype=DT, generator=g)
+    W = torch.randn(B, M, K, dtype=DT, generator=g)
+    prob = solvers.BasisLeastSquares(beta, _Linear(A, c), K, weight)
+    assert (len(list(prob._chunks())) > 1) == (split == "chunks")
+    cost, grad, H = prob.linearize(W)
+    for b in range(B):
+
+        def r_b(w, b=b):
+            z = beta[b] @ w.view(M, K)
+            r = torch.einsum("nlk,nk->nl", A[b], z) - c[b]
+            return (r * weight[b, :, None].sqrt()).flatten()
+
+        J = torch.autograd.functional.jacobian(r_b, W[b].flatten())
+        r = r_b(W[b].flatten())
+        assert torch.allclose(cost[b], 0.5 * r.square().sum(), rtol=1e-13)
+        assert torch.allclose(grad[b], J.T @ r, rtol=1e-12, atol=1e-12)
+        assert torch.allclose(H[b], J.T @ J, rtol=1e-12, atol=1e-12)
