@@ -7,14 +7,19 @@ the same single trials; (c) one Table II trial of the planar arm (2 500 points) 
 (e) one planar-arm problem (Q = 3, rank 2, steps 1–3, library defaults) at N = 1e3 … 1e6, each
 in a fresh process for its wall time and peak RSS; (f) B = 1, 10, 150 toy problems of 150 points
 in one batched call. ``--device cuda`` runs (a), (e) and (f) on the GPU (the device is named).
+``--baseline DIR`` (another checkout, e.g. ``git worktree add /tmp/base HEAD~3``) times Table I
+in one call with that code and with this code, alternating fresh processes: on shared machines
+that drift 2x within an hour, only such interleaved runs compare two versions.
 
     python experiments/bench.py [--device cuda] [--sizes 1e3 1e4 1e5 1e6] [--skip-table2]
+                                [--baseline DIR [--rounds 3]]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -139,6 +144,55 @@ def scaling(sizes, device=None) -> list[dict]:
     return out
 
 
+def table1_one_call(device=None) -> float:
+    """Best of two runs of Table I's 150 trials as one batched call (after a warm-up)."""
+    ds = [toy.generate(p, 150, trials=50, seed=toy.POLICIES.index(p)) for p in toy.POLICIES]
+    X, U = torch.cat([d.X for d in ds]), torch.cat([d.U for d in ds])
+    times = []
+    for _ in range(2):
+        with Timer() as t:
+            tc.learn_constraints(X, U, device=device)
+            _sync(device)
+        times.append(t.seconds)
+    return min(times)
+
+
+def against_baseline(baseline: str, rounds: int) -> list[str]:
+    """Table I in one call, this code against the checkout ``baseline``, in alternating fresh
+    processes (``rounds`` each); returns Markdown lines."""
+    base = Path(baseline).resolve()
+    if not (base / "torch_constraints" / "__init__.py").is_file():
+        raise SystemExit(f"--baseline: no torch_constraints package in {base}")
+    here = Path(__file__).resolve().parents[1]
+
+    def rev(d: Path) -> str:
+        def git(*a):
+            return subprocess.run(["git", "-C", str(d), *a], capture_output=True, text=True).stdout.strip()
+
+        changes = " + changes" if git("status", "--porcelain") else ""
+        return (git("rev-parse", "--short", "HEAD") or "?") + changes
+
+    times: dict[str, list[float]] = {"baseline": [], "this": []}
+    for _ in range(rounds):
+        for name, root in (("baseline", base), ("this", here)):
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--table1-child"]
+            cmd += ["--threads", str(torch.get_num_threads())]
+            env = {**os.environ, "PYTHONPATH": str(root)}
+            res = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
+            r = json.loads(res.stdout.strip().splitlines()[-1])
+            if Path(r["package"]).resolve() != root / "torch_constraints":
+                raise SystemExit(f"--baseline: the child imported {r['package']}, not {root}")
+            times[name].append(r["seconds"])
+            print(f"Table I one call, {name}: {r['seconds']:.2f} s", flush=True)
+    rows = ["| code | runs (s, alternating) | best |", "|---|---|---|"]
+    for name, root in (("baseline", base), ("this", here)):
+        runs = ", ".join(f"{x:.2f}" for x in times[name])
+        rows.append(f"| {name} `{rev(root)}` | {runs} | **{min(times[name]):.2f}** |")
+    ratio = min(times["this"]) / min(times["baseline"])
+    rows.append(f"\nBest this / best baseline = {ratio:.2f}.")
+    return rows
+
+
 def batch_sizes(sizes=(1, 10, 150), device=None) -> dict[int, float]:
     """Seconds of one batched call on ``B`` limit-cycle problems of 150 points."""
     out = {}
@@ -158,10 +212,17 @@ def main(argv=None) -> None:
     ap.add_argument("--sizes", type=float, nargs="*", default=[1e3, 1e4, 1e5, 1e6])
     ap.add_argument("--skip-table2", action="store_true")
     ap.add_argument("--out", default="bench.md")
+    ap.add_argument("--baseline", default=None, help="another checkout to time Table I against")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating runs per code with --baseline")
     ap.add_argument("--scale-child", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--table1-child", action="store_true", help=argparse.SUPPRESS)
     args = parse_args(ap, argv, threads=2)
     if args.scale_child is not None:
         print(json.dumps(scale_child(args.scale_child, args.device)))
+        return
+    if args.table1_child:
+        warm_up()
+        print(json.dumps({"seconds": table1_one_call(args.device), "package": str(Path(tc.__file__).parent)}))
         return
     dev = args.device
     warm_up()
@@ -234,6 +295,17 @@ def main(argv=None) -> None:
     ]
     by_n = {r["n"]: r["learn_s"] for r in sc}
     ratio = f"t(1e5)/t(1e4) = {by_n[100000] / by_n[10000]:.1f}" if {10000, 100000} <= set(by_n) else ""
+    base_lines = against_baseline(args.baseline, args.rounds) if args.baseline else []
+    base_text = ""
+    if base_lines:
+        base_text = f"""
+## Against an earlier version (Table I, 150 trials in one call)
+
+Each run in a fresh process, best of two calls after a warm-up; the two versions alternate, so
+both see the same machine state.
+
+{chr(10).join(base_lines)}
+"""
     where = machine() if dev is None else f"{machine()}, device {dev} ({torch.cuda.get_device_name()})"
     text = f"""# Benchmarks
 
@@ -256,7 +328,7 @@ centres="kmeans", groups=traj)` otherwise defaults (16 RBFs both steps; above `s
 all points). Each N in a fresh process; peak RSS of that process (data included). {ratio}
 
 {chr(10).join(slines)}
-"""
+{base_text}"""
     probe1 = machine_probe()
     text += (
         "\nMachine probe (`machine_probe`, library-independent: float64 GFLOP/s of step-1-sized "
