@@ -258,27 +258,29 @@ def levenberg_marquardt(
     scale = torch.maximum(scale, 1e-12 * scale.amax(-1, keepdim=True))
     mu = torch.full_like(cost, 1e-3)
     nu = torch.full_like(cost, 2.0)
-    active = torch.isfinite(cost)
     converged = torch.zeros(B, dtype=torch.bool, device=w.device)
     iters = torch.zeros(B, dtype=torch.long, device=w.device)
     history = [cost.clone()]
     floor = cost.clamp_min(0) * 1e-30
-    work, work_idx = problem, None  # the problems iterated on: a superset of the active ones
+    # The iteration state lives on a working set of problems (``pos``: their indices, ``None``:
+    # all); ``live`` marks its members still iterating. A problem's result goes to ``w`` and
+    # ``cost`` when it stops; the working set shrinks to the live members only once a fifth of
+    # it has stopped (a gather costs about a third of an iteration), so stopped members take
+    # a few extra steps that are discarded. The problems are independent: the same iterates
+    # as solving each alone.
+    work, pos, live = problem, None, torch.isfinite(cost)
+    state = (w.clone(), g, H, cost.clone(), mu, nu, scale, floor)
     bar = _Bar(progress, max_iter)
     for _ in range(max_iter):
-        idx = active.nonzero().squeeze(1)
-        if idx.numel() == 0:
+        n_live = int(live.sum())
+        if n_live == 0:
             break
-        bar.update(idx.numel())
-        # Work on the unconverged problems only (they are independent). Gathering a new
-        # subset costs about a third of an iteration, so it is done only once a fifth of the
-        # working set has converged; the others' extra steps are computed and discarded.
-        n_work = B if work_idx is None else work_idx.numel()
-        if idx.numel() <= 0.8 * n_work:
-            work, work_idx = problem.subset(idx), idx
-        full = work_idx is None
-        take = (lambda t: t) if full else (lambda t, i=work_idx: t[i])  # noqa: E731
-        wa, ga, Ha, ca, mua, nua, sca = map(take, (w, g, H, cost, mu, nu, scale))
+        bar.update(n_live)
+        if n_live <= 0.8 * live.numel():
+            keep = live.nonzero().squeeze(1)
+            work, pos, live = work.subset(keep), keep if pos is None else pos[keep], live[keep]
+            state = tuple(t[keep] for t in state)
+        wa, ga, Ha, ca, mua, nua, sca, fla = state
         damped = Ha.clone()  # H + mu D, adding to the diagonal only (no dense diag_embed)
         damped.diagonal(dim1=-2, dim2=-1).add_(mua[:, None] * sca)
         Lc, info = torch.linalg.cholesky_ex(damped)
@@ -295,36 +297,27 @@ def levenberg_marquardt(
         a1 = acc[:, None]
         shrink = torch.clamp(1 - (2 * rho - 1) ** 3, min=1.0 / 3.0)
         sc_new = torch.where(a1, torch.maximum(sca, H_new.diagonal(dim1=-2, dim2=-1)), sca)
-        new = (
-            torch.where(a1, w_new, wa),
-            torch.where(acc, c_new, ca),
-            torch.where(a1, g_new, ga),
-            _keep_rejected(H_new, Ha, acc),
-            sc_new,
-            torch.where(acc, mua * shrink, mua * nua),
-            torch.where(acc, torch.full_like(nua, 2.0), nua * 2),
-        )
-        wn, cn, gn, mun = new[0].norm(dim=-1), new[1], new[2], new[5]
+        wn, gn = torch.where(a1, w_new, wa), torch.where(a1, g_new, ga)
+        cn, mun = torch.where(acc, c_new, ca), torch.where(acc, mua * shrink, mua * nua)
+        nun = torch.where(acc, torch.full_like(nua, 2.0), nua * 2)
+        state = (wn, gn, _keep_rejected(H_new, Ha, acc), cn, mun, nun, sc_new, fla)
         small_red = acc & (actual <= ftol * ca) & (pred <= ftol * ca)
-        small_step = step.norm(dim=-1) <= xtol * (wn + xtol)
+        small_step = step.norm(dim=-1) <= xtol * (wn.norm(dim=-1) + xtol)
         small_grad = gn.abs().amax(-1) <= gtol * (1 + cn)
-        exact = cn <= take(floor)
+        exact = cn <= fla
         stuck = mun > 1e30
         done = small_red | small_step | small_grad | exact | stuck
-        if full and idx.numel() == B:
-            w, cost, g, H, scale, mu, nu = new
-            iters += 1
-            converged, active = done & ~stuck, ~done
-        else:
-            # only the active members of the working set take their new state
-            live = take(active)
-            dst_idx = idx if full else work_idx[live]
-            for dst, val in zip((w, cost, g, H, scale, mu, nu), new, strict=True):
-                dst[dst_idx] = val[live]
-            iters[dst_idx] += 1
-            converged[dst_idx] = (done & ~stuck)[live]
-            active[dst_idx] = ~done[live]
+        ids = torch.arange(B, device=w.device) if pos is None else pos
+        at = ids[live]
+        iters[at] += 1
+        cost[at] = cn[live]
+        converged[at] = (done & ~stuck)[live]
+        fin = live & done
+        w[ids[fin]] = wn[fin]
+        live = live & ~done
         history.append(cost.clone())
+    ids = torch.arange(B, device=w.device) if pos is None else pos
+    w[ids[live]] = state[0][live]  # those stopped by max_iter
     bar.close()
     return w.view(B, M, K), SolveInfo(cost, iters, converged, history)
 
