@@ -169,7 +169,8 @@ def against_baseline(baseline: str, rounds: int) -> list[str]:
         def git(*a):
             return subprocess.run(["git", "-C", str(d), *a], capture_output=True, text=True).stdout.strip()
 
-        changes = " + changes" if git("status", "--porcelain") else ""
+        # uncommitted changes to the library (results files do not count)
+        changes = " + changes" if git("status", "--porcelain", "--", "torch_constraints") else ""
         return (git("rev-parse", "--short", "HEAD") or "?") + changes
 
     times: dict[str, list[float]] = {"baseline": [], "this": []}
