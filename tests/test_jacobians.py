@@ -77,16 +77,16 @@ class _Linear:
 
 
 @pytest.mark.parametrize("L,K", [(1, 2), (2, 3), (3, 3), (5, 2)])
-@pytest.mark.parametrize("split", ["none", "blocks", "chunks"])
+@pytest.mark.parametrize("split", ["none", "blocks", "chunks", "chunks_only"])
 def test_gauss_newton_matrix_is_explicit_jacobian_product(L, K, split, monkeypatch):
     """``linearize`` gives cost, ``J^T r`` and ``J^T J`` of the explicitly formed stacked
-    Jacobian, for every assembly path (L = 1, L <= K, L > K) and when points are split into
-    chunks and problems into blocks (tiny budgets)."""
+    Jacobian, for every assembly path (L = 1, L <= K, L > K; one broadcast or blocks of
+    problems) and when points are split into chunks (tiny budgets)."""
     from torch_constraints import solvers
 
-    if split == "chunks":
+    if split.startswith("chunks"):
         monkeypatch.setattr(solvers, "_CHUNK_BYTES", 2000)
-    if split != "none":
+    if split in ("blocks", "chunks"):  # else the few small problems take the one broadcast
         monkeypatch.setattr(solvers, "_BLOCK_BYTES", 500)
     g = torch.Generator().manual_seed(7 * L + K)
     B, N, M = 3, 13, 4
@@ -96,7 +96,7 @@ def test_gauss_newton_matrix_is_explicit_jacobian_product(L, K, split, monkeypat
     weight = torch.rand(B, N, dtype=DT, generator=g)
     W = torch.randn(B, M, K, dtype=DT, generator=g)
     prob = solvers.BasisLeastSquares(beta, _Linear(A, c), K, weight)
-    assert (len(list(prob._chunks())) > 1) == (split == "chunks")
+    assert (len(list(prob._chunks())) > 1) == split.startswith("chunks")
     cost, grad, H = prob.linearize(W)
     for b in range(B):
 

@@ -193,7 +193,8 @@ def _add_gauss_newton(H: Tensor, beta: Tensor, G: Tensor, add: bool = True) -> N
     """
     B, n, M = beta.shape
     L, K = G.shape[-2:]
-    if L * K > 16:  # many products per point: one broadcast
+    small = B * n * L * M * K * beta.element_size() <= _BLOCK_BYTES
+    if L * K > 16 or small:  # many products per point, or few problems: one broadcast
         J = (G[..., :, None, :] * beta[..., None, :, None]).reshape(B, n * L, M * K)
         if add:
             H += J.transpose(1, 2) @ J
@@ -307,14 +308,22 @@ def levenberg_marquardt(
         exact = cn <= fla
         stuck = mun > 1e30
         done = small_red | small_step | small_grad | exact | stuck
-        ids = torch.arange(B, device=w.device) if pos is None else pos
-        at = ids[live]
-        iters[at] += 1
-        cost[at] = cn[live]
-        converged[at] = (done & ~stuck)[live]
-        fin = live & done
-        w[ids[fin]] = wn[fin]
-        live = live & ~done
+        if pos is None and n_live == B:  # all iterating: whole-tensor updates (fewer ops)
+            iters += 1
+            cost = cn.clone()
+            converged = done & ~stuck
+            if bool(done.any()):
+                w[done] = wn[done]
+            live = ~done
+        else:
+            ids = torch.arange(B, device=w.device) if pos is None else pos
+            at = ids[live]
+            iters[at] += 1
+            cost[at] = cn[live]
+            converged[at] = (done & ~stuck)[live]
+            fin = live & done
+            w[ids[fin]] = wn[fin]
+            live = live & ~done
         history.append(cost.clone())
     ids = torch.arange(B, device=w.device) if pos is None else pos
     w[ids[live]] = state[0][live]  # those stopped by max_iter
