@@ -144,10 +144,15 @@ def scaling(sizes, device=None) -> list[dict]:
     return out
 
 
+def table1_batch() -> tuple[torch.Tensor, torch.Tensor]:
+    """Table I's 150 training sets (the three policies' 50 trials) as one batch ``X, U``."""
+    ds = [toy.generate(p, 150, trials=50, seed=toy.POLICIES.index(p)) for p in toy.POLICIES]
+    return torch.cat([d.X for d in ds]), torch.cat([d.U for d in ds])
+
+
 def table1_one_call(device=None) -> float:
     """Best of two runs of Table I's 150 trials as one batched call (after a warm-up)."""
-    ds = [toy.generate(p, 150, trials=50, seed=toy.POLICIES.index(p)) for p in toy.POLICIES]
-    X, U = torch.cat([d.X for d in ds]), torch.cat([d.U for d in ds])
+    X, U = table1_batch()
     times = []
     for _ in range(2):
         with Timer() as t:
@@ -244,9 +249,9 @@ def main(argv=None) -> None:
         table1[policy] = t.seconds
         print(f"Table I {policy}, 50 trials batched: {t.seconds:.2f} s")
     total = sum(table1.values())
-    ds = [toy.generate(p, 150, trials=50, seed=toy.POLICIES.index(p)) for p in toy.POLICIES]
+    X1, U1 = table1_batch()
     with Timer() as t_one:  # the three policies' 150 trials as one batch of independent problems
-        tc.learn_constraints(torch.cat([d.X for d in ds]), torch.cat([d.U for d in ds]), device=dev)
+        tc.learn_constraints(X1, U1, device=dev)
         _sync(dev)
     print(f"Table I, 150 trials in one call: {t_one.seconds:.2f} s")
     lbfgs = single_trials("limit_cycle", 3, solver="lbfgs")

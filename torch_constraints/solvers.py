@@ -195,11 +195,7 @@ def _add_gauss_newton(H: Tensor, beta: Tensor, G: Tensor, add: bool = True) -> N
     L, K = G.shape[-2:]
     small = B * n * L * M * K * beta.element_size() <= _BLOCK_BYTES
     if L * K > 16 or small:  # many products per point, or few problems: one broadcast
-        J = (G[..., :, None, :] * beta[..., None, :, None]).reshape(B, n * L, M * K)
-        if add:
-            H += J.transpose(1, 2) @ J
-        else:
-            torch.bmm(J.transpose(1, 2), J, out=H)
+        _gram(H, (G[..., :, None, :] * beta[..., None, :, None]).reshape(B, n * L, M * K), add)
         return
     bs = max(1, min(B, _BLOCK_BYTES // max(1, n * L * M * K * beta.element_size())))
     buf = beta.new_empty(bs, n, L, M, K)
@@ -209,11 +205,15 @@ def _add_gauss_newton(H: Tensor, beta: Tensor, G: Tensor, add: bool = True) -> N
         for l in range(L):
             for k in range(K):
                 torch.mul(beta[s:e], G[s:e, :, l, k, None], out=J[:, :, l, :, k])
-        J = J.view(e - s, n * L, M * K)
-        if add:
-            H[s:e] += J.transpose(1, 2) @ J
-        else:
-            torch.bmm(J.transpose(1, 2), J, out=H[s:e])
+        _gram(H[s:e], J.view(e - s, n * L, M * K), add)
+
+
+def _gram(H: Tensor, J: Tensor, add: bool) -> None:
+    """``H += J^T J`` if ``add``, else ``H = J^T J`` written in place."""
+    if add:
+        H += J.transpose(1, 2) @ J
+    else:
+        torch.bmm(J.transpose(1, 2), J, out=H)
 
 
 @dataclass
