@@ -7,8 +7,10 @@ import pytest
 import torch
 
 import torch_constraints as tc
+from torch_constraints import trainer as trainer_module
 from torch_constraints.metrics import nnce, npoe, nppe
 from torch_constraints.systems import toy
+from torch_constraints.systems.planar_arm import PlanarArm
 
 DT = torch.float64
 
@@ -224,6 +226,21 @@ def test_row_ridge_auto_per_problem_equals_fixed_ridges():
     for b in range(6):
         one = tc.learn_constraints(tr.X[b], tr.U[b], row_model="rbf", row_ridge=float(ridges[b]))
         torch.testing.assert_close(auto[b].projection(tr.X[b]), one.projection(tr.X[b]), atol=1e-6, rtol=0)
+
+
+def test_row_ridge_auto_batched_ridges_equal_one_grow_per_ridge(monkeypatch):
+    """The ridges' grows batched as copies of the problems give what one grow per ridge gives:
+    the same ridges, ranks and rows, to the bit (both state-dependent row models of Q = 3)."""
+    arm = PlanarArm()
+    d = arm.generate("xz", n_traj=6, n_steps=20, seed=2)
+    X, U = d.X.reshape(2, -1, 3), d.U.reshape(2, -1, 3)
+    kw = dict(centres="kmeans", ns_basis=16, row_model="auto", row_ridge="auto")
+    batched = tc.learn_constraints(X, U, **kw)
+    monkeypatch.setattr(trainer_module, "one_chunk", lambda *a: False)
+    apart = tc.learn_constraints(X, U, **kw)
+    assert torch.equal(batched.train_info.row_ridge, apart.train_info.row_ridge)
+    assert torch.equal(batched.ranks, apart.ranks)
+    assert torch.equal(batched.projection(X), apart.projection(X))
 
 
 def test_successive_halving_of_step1_candidates():

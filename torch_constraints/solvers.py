@@ -71,10 +71,9 @@ class BasisLeastSquares:
     def M(self) -> int:
         return self.beta.shape[-1]
 
-    def _chunks(self, L_guess: int = 8):
+    def _chunks(self):
         B, N, M = self.beta.shape
-        per_point = B * M * self.K * self.K * 8 + B * L_guess * self.K * 8
-        n = max(1, min(N, _CHUNK_BYTES // max(per_point, 1)))
+        n = _chunk_points(B, N, M, self.K)
         for s in range(0, N, n):
             yield slice(s, min(N, s + n))
 
@@ -180,6 +179,18 @@ class BasisLeastSquares:
             ridge,
             self.ridge_to_mean,
         )
+
+
+def _chunk_points(B: int, N: int, M: int, K: int, L_guess: int = 8) -> int:
+    """Points per chunk of :meth:`BasisLeastSquares.linearize` for ``B`` problems."""
+    per_point = B * M * K * K * 8 + B * L_guess * K * 8
+    return max(1, min(N, _CHUNK_BYTES // max(per_point, 1)))
+
+
+def one_chunk(B: int, N: int, M: int, K: int) -> bool:
+    """Whether ``B`` problems of ``N`` points, ``M`` basis functions and ``K`` outputs are
+    linearised in one chunk of points (then a batch of them sums in the same order as each)."""
+    return _chunk_points(B, N, M, K) >= N
 
 
 def _add_gauss_newton(H: Tensor, beta: Tensor, G: Tensor, add: bool = True) -> None:

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from .basis import RBFBasis, length_unit
 from .models import ConstraintModel, NullSpaceComponent, NullSpaceResidual, RowResidual, append_row
-from .solvers import BasisLeastSquares, solve
+from .solvers import BasisLeastSquares, one_chunk, solve
 from .spherical import angles_to_unit, unit_to_angles
 
 __all__ = ["Trainer", "TrainInfo"]
@@ -133,6 +133,12 @@ def _merge(seqs: dict, choice: Tensor) -> dict:
             "E": torch.where(m[:, None], E, out["E"]),
         }
     return out
+
+
+def _pad_rows(*active: Tensor) -> list[Tensor]:
+    """``active (B, S_i)`` flags padded with inactive rows to the longest ``S_i``."""
+    S = max(a.shape[1] for a in active)
+    return [torch.cat([a, a.new_zeros(a.shape[0], S - a.shape[1])], 1) for a in active]
 
 
 def _held_out_eq6(beta: Tensor, U: Tensor, W: Tensor, val: Tensor) -> Tensor:
@@ -785,21 +791,43 @@ class Trainer:
     def _grow_ridged(self, beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va):
         """:meth:`_grow` of a state-dependent row model on the training split ``tr``; with
         ``row_ridge="auto"`` once per ridge of :data:`AUTO_ROW_RIDGES`, keeping per problem the
-        ridge of the lowest held-out eq. (10) on ``va``. Returns ``active`` and ``val`` of the
-        kept fits and the ridges ``(B,)`` (``None`` without ``"auto"``)."""
+        ridge of the lowest held-out eq. (10) on ``va`` (the first on ties). Returns ``active``
+        and ``val`` of the kept fits and the ridges ``(B,)`` (``None`` without ``"auto"``).
+
+        The ridges' grows are one batched grow of copies of the problems (one per ridge) where
+        that splits every solve's points into the same chunks as a grow per ridge would: the
+        same values, a fraction of the solver calls (a single toy trial: 43 -> 22 iterations).
+        """
         if self.row_ridge != "auto":
             return self._grow(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va), None
+        B, N, _ = Uns.shape
+        nR = len(AUTO_ROW_RIDGES)
+        ridges = [Uns.new_full((B,), r) for r in AUTO_ROW_RIDGES]
+        # bound on every solve of the grow: all copies, every start, the row basis
+        starts = (1 if Phi is None else R) + self.row_restarts
+        if one_chunk(nR * B * starts, N, beta_c.shape[-1], R - 1):
+            rep = lambda t: None if t is None else t.repeat(nR, *(1,) * (t.ndim - 1))  # noqa: E731
+            self._ridges = torch.cat(ridges)
+            both = self._grow(rep(beta_c), rep(Uns), rep(Uts), rep(Phi), R, S_max, kind, rep(tr), rep(va))
+            cands = [{k: both[k][i * B : (i + 1) * B] for k in ("active", "val")} for i in range(nR)]
+        else:  # one grow per ridge: a batch of copies would take other chunks of points
+            cands = []
+            for r in ridges:
+                self._ridges = r
+                cands.append(self._grow(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va))
         best, ridge = None, None
-        for r in AUTO_ROW_RIDGES:
-            self._ridges = Uns.new_full((Uns.shape[0],), r)
-            cand = self._grow(beta_c, Uns, Uts, Phi, R, S_max, kind, tr, va)
+        for cand, r in zip(cands, ridges, strict=True):
             if best is None:
-                best, ridge = cand, self._ridges
+                best, ridge = cand, r
                 continue
             better = cand["val"] < best["val"]
-            val = torch.where(better, cand["val"], best["val"])
-            best = {**_merge({0: best, 1: cand}, better.long()), "val": val}
-            ridge = torch.where(better, self._ridges, ridge)
+            a, b = _pad_rows(cand["active"], best["active"])
+            best = {
+                "active": torch.where(better[:, None], a, b),
+                "val": torch.where(better, cand["val"], best["val"]),
+            }
+            ridge = torch.where(better, r, ridge)
+        self._ridges = ridge
         return best, ridge
 
     def _constant_closed_form(self, Uns, Uts, S_max):
