@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from torch_constraints.models import NullSpaceResidual, RowResidual
-from torch_constraints.spherical import angles_to_unit, angles_to_unit_jacobian
+from torch_constraints.spherical import _unit, angles_to_unit, angles_to_unit_jacobian, unit_and_jacobian
 
 DT = torch.float64
 
@@ -22,6 +22,19 @@ def _jvp_jacobian(fn, z):
 def test_spherical_jacobian(K):
     theta = torch.randn(4, 6, K, dtype=DT, generator=torch.Generator().manual_seed(K))
     assert torch.allclose(angles_to_unit_jacobian(theta), _jvp_jacobian(angles_to_unit, theta), atol=1e-13)
+
+
+@pytest.mark.parametrize("K", [1, 2, 3, 5])
+def test_unit_and_jacobian_are_the_separate_functions_to_the_bit(K):
+    """One sin/cos evaluation for both (the solvers' path) changes no value; for Q = 2 the
+    short form (cos, sin) is the general cumulative product's value exactly."""
+    theta = torch.randn(3, 7, K, dtype=DT, generator=torch.Generator().manual_seed(K))
+    theta[0, 0] = 0.0  # exact zeros and signs of sine/cosine
+    a, J = unit_and_jacobian(theta)
+    assert torch.equal(a, angles_to_unit(theta))
+    assert torch.equal(J, angles_to_unit_jacobian(theta))
+    general = _unit(theta, torch.sin(theta), torch.cos(theta), theta.new_ones(*theta.shape[:-1], 1))
+    assert torch.equal(a, general)
 
 
 @pytest.mark.parametrize("R,s", [(2, 0), (3, 0), (3, 1), (4, 2), (5, 1)])
@@ -74,6 +87,21 @@ class _Linear:
 
     def __call__(self, z, sl):
         return torch.einsum("bnlk,bnk->bnl", self.A[:, sl], z) - self.c[:, sl]
+
+
+def test_row_residual_chunks_get_their_own_complement():
+    """``I - prev^T prev`` is kept for the chunk of points last linearised: other chunks in
+    turn get their own (the same values as a fresh residual's)."""
+    g = torch.Generator().manual_seed(3)
+    B, N, R, s = 2, 9, 4, 2
+    prev = torch.linalg.qr(torch.randn(B, N, R, R, dtype=DT, generator=g))[0][..., :s].transpose(-1, -2)
+    ns, ts = torch.randn(B, N, R, dtype=DT, generator=g), torch.randn(B, N, R, dtype=DT, generator=g)
+    z = torch.randn(B, N, R - 1, dtype=DT, generator=g)
+    res = RowResidual(prev, ns, ts, None, "eq10")
+    for sl in (slice(0, 4), slice(4, 8), slice(0, 4)):
+        r, G = res.linearize(z[:, sl], sl)
+        r1, G1 = RowResidual(prev, ns, ts, None, "eq10").linearize(z[:, sl], sl)
+        assert torch.equal(r, r1) and torch.equal(G, G1)
 
 
 @pytest.mark.parametrize("L,K", [(1, 2), (2, 3), (3, 3), (5, 2)])

@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from .basis import RBFBasis
 from .objectives import eq6_residual, row_space_projector
-from .spherical import angles_to_unit, angles_to_unit_jacobian, complement_unit, last_row
+from .spherical import angles_to_unit, complement_unit, last_row, unit_and_jacobian
 
 __all__ = [
     "NullSpaceComponent",
@@ -37,6 +37,16 @@ def append_row(prev: Tensor, theta: Tensor) -> Tensor:
     else:
         lam = complement_unit(angles_to_unit(theta), prev)
     return torch.cat([prev, lam[..., None, :]], dim=-2)
+
+
+def _mv(P: Tensor, v: Tensor) -> Tensor:
+    """``P v`` per point: ``P (..., I, J)``, ``v (..., J)``."""
+    return (P @ v[..., None]).squeeze(-1)
+
+
+def _project(Lam: Tensor, v: Tensor) -> Tensor:
+    """``Lam^T Lam v`` per point (``A^+ A v`` for orthonormal rows ``Lam (..., s, R)``)."""
+    return ((Lam @ v[..., None]).transpose(-1, -2) @ Lam).squeeze(-2)
 
 
 class NullSpaceComponent(nn.Module):
@@ -108,6 +118,7 @@ class RowResidual:
         if objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
         self.prev, self.U_ns, self.U_ts, self.Phi, self.objective = prev, U_ns, U_ts, Phi, objective
+        self._pp: tuple | None = None  # (chunk, Pp) of the last chunk linearised
 
     def rows(self, z: Tensor, sl: slice) -> Tensor:
         """All rows ``(B, n, s, R)`` at the points ``sl`` for angles ``z (B, n, R-1)``."""
@@ -118,12 +129,12 @@ class RowResidual:
         ns, ts = self.U_ns[:, sl], self.U_ts[:, sl]
         if self.Phi is None:
             # Orthonormal rows: A^+ A v = Lam^T Lam v.
-            Pns = torch.einsum("bnsq,bns->bnq", Lam, torch.einsum("bnsq,bnq->bns", Lam, ns))
-            Pts = torch.einsum("bnsq,bns->bnq", Lam, torch.einsum("bnsq,bnq->bns", Lam, ts))
+            Pns = _project(Lam, ns)
+            Pts = _project(Lam, ts)
         else:
             P = row_space_projector(Lam @ self.Phi[:, sl])
-            Pns = torch.einsum("bnij,bnj->bni", P, ns)
-            Pts = torch.einsum("bnij,bnj->bni", P, ts)
+            Pns = _mv(P, ns)
+            Pts = _mv(P, ts)
         if self.objective == "eq10":
             return torch.cat([Pns, ts - Pts], dim=-1)
         return Pns
@@ -133,16 +144,27 @@ class RowResidual:
         """Closed-form ``(r, dr/dtheta)`` of the residual (Alg. 2, and Alg. 1 with ``Phi``)."""
         return self._linearize if self.Phi is None else self._linearize_features
 
-    def _dlam(self, prev: Tensor, z: Tensor, lam: Tensor) -> Tensor:
-        """``d lam / d theta (B, n, R, K)``: ``lam = p/|p|``, ``p = Pp a(theta)``, so
-        ``d lam = (Pp - lam lam^T) (da/dtheta) / |p|``."""
-        R = prev.shape[-1]
-        a = angles_to_unit(z)
-        eye = torch.eye(R, dtype=z.dtype, device=z.device)
-        Pp = eye - prev.transpose(-1, -2) @ prev
-        p_norm = torch.einsum("bnij,bnj->bni", Pp, a).norm(dim=-1).clamp_min(torch.finfo(z.dtype).eps)
-        dlam = (Pp - lam[..., :, None] * lam[..., None, :]) @ angles_to_unit_jacobian(z)
-        return dlam / p_norm[..., None, None]
+    def _complement(self, prev: Tensor, sl: slice) -> Tensor:
+        """``Pp = I - prev^T prev (B, n, R, R)`` at the points ``sl``: fixed during a solve, so
+        kept for the chunk last asked for (one chunk: computed once per solve)."""
+        key = (sl.start, sl.stop, sl.step)
+        if self._pp is None or self._pp[0] != key:
+            R = prev.shape[-1]
+            eye = torch.eye(R, dtype=prev.dtype, device=prev.device)
+            self._pp = (key, eye - prev.transpose(-1, -2) @ prev)
+        return self._pp[1]
+
+    def _rows_and_dlam(self, prev: Tensor, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
+        """All rows ``Lam (B, n, s, R)`` (as :meth:`rows`) and ``d lam / d theta (B, n, R, K)``
+        of the new one: ``lam = p/|p|``, ``p = Pp a(theta)``, so
+        ``d lam = (Pp - lam lam^T) (da/dtheta) / |p|`` (one evaluation of eq. 13 for both)."""
+        a, Ja = unit_and_jacobian(z)
+        Lam = torch.cat([prev, complement_unit(a, prev)[..., None, :]], dim=-2)
+        lam = Lam[..., -1, :]
+        Pp = self._complement(prev, sl)
+        p_norm = _mv(Pp, a).norm(dim=-1).clamp_min(torch.finfo(z.dtype).eps)
+        dlam = (Pp - lam[..., :, None] * lam[..., None, :]) @ Ja
+        return Lam, dlam / p_norm[..., None, None]
 
     def _linearize_features(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
         """Alg. 1: ``P = A^+ A`` with ``A = Lam Phi``; only the last row ``lam_s`` of ``Lam``
@@ -150,7 +172,12 @@ class RowResidual:
         ``dP v = (I - P) w (A^+T v)_s + A^+ e_s w^T (I - P) v``."""
         prev, ns, ts, Phi = self.prev[:, sl], self.U_ns[:, sl], self.U_ts[:, sl], self.Phi[:, sl]
         R = prev.shape[-1]
-        Lam = append_row(prev, z)
+        K = z.shape[-1]
+        determined = prev.shape[-2] == R - 1
+        if determined:
+            Lam = append_row(prev, z)
+        else:
+            Lam, dlam = self._rows_and_dlam(prev, z, sl)
         A = Lam @ Phi  # (B, n, s, Q)
         G = A @ A.transpose(-1, -2)
         tr = G.diagonal(dim1=-2, dim2=-1).sum(-1)
@@ -159,22 +186,18 @@ class RowResidual:
         G = G + d[..., None, None] * torch.eye(G.shape[-1], dtype=A.dtype, device=A.device)
         Ginv_A = torch.linalg.solve(G, A)  # (B, n, s, Q) = A^+T
         P = A.transpose(-1, -2) @ Ginv_A
-        Pns = torch.einsum("bnij,bnj->bni", P, ns)
-        Pts = torch.einsum("bnij,bnj->bni", P, ts)
+        Pns = _mv(P, ns)
+        Pts = _mv(P, ts)
         r = torch.cat([Pns, ts - Pts], -1) if self.objective == "eq10" else Pns
-        K = z.shape[-1]
-        if prev.shape[-2] == R - 1:
+        if determined:
             return r, r.new_zeros(*r.shape, K)
-        lam = Lam[..., -1, :]
-        Wk = Phi.transpose(-1, -2) @ self._dlam(prev, z, lam)  # (B, n, Q, K)
+        Wk = Phi.transpose(-1, -2) @ dlam  # (B, n, Q, K)
         pinv_es = Ginv_A[..., -1, :]  # A^+ e_s, (B, n, Q)
         PW = P @ Wk
 
         def d_proj(v, Pv):  # d(P v)/d theta, (B, n, Q, K)
-            c = torch.einsum("bnq,bnq->bn", Ginv_A[..., -1, :], v)  # (A^+T v)_s
-            return (Wk - PW) * c[..., None, None] + pinv_es[..., :, None] * torch.einsum(
-                "bnq,bnqk->bnk", v - Pv, Wk
-            )[..., None, :]
+            c = (Ginv_A[..., -1:, :] @ v[..., None])[..., 0, 0]  # (A^+T v)_s
+            return (Wk - PW) * c[..., None, None] + pinv_es[..., :, None] * ((v - Pv)[..., None, :] @ Wk)
 
         Gm = d_proj(ns, Pns)
         if self.objective == "eq10":
@@ -184,22 +207,22 @@ class RowResidual:
     def _linearize(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
         prev, ns, ts = self.prev[:, sl], self.U_ns[:, sl], self.U_ts[:, sl]
         R = prev.shape[-1]
-        Lam = append_row(prev, z)
-        lam = Lam[..., -1, :]
-        Pns = torch.einsum("bnsq,bns->bnq", Lam, torch.einsum("bnsq,bnq->bns", Lam, ns))
-        Pts = torch.einsum("bnsq,bns->bnq", Lam, torch.einsum("bnsq,bnq->bns", Lam, ts))
-        r = torch.cat([Pns, ts - Pts], -1) if self.objective == "eq10" else Pns
         K = z.shape[-1]
-        if prev.shape[-2] == R - 1:  # determined row: no dependence on theta
+        determined = prev.shape[-2] == R - 1  # the last row: no dependence on theta
+        if determined:
+            Lam = append_row(prev, z)
+        else:
+            Lam, dlam = self._rows_and_dlam(prev, z, sl)  # dlam (B, n, R, K)
+        lam = Lam[..., -1, :]
+        Pns = _project(Lam, ns)
+        Pts = _project(Lam, ts)
+        r = torch.cat([Pns, ts - Pts], -1) if self.objective == "eq10" else Pns
+        if determined:
             return r, r.new_zeros(*r.shape, K)
-        dlam = self._dlam(prev, z, lam)  # (B, n, R, K)
 
         def d_proj(v):  # d (lam (lam . v)) / d theta, (B, n, R, K)
             lv = (lam * v).sum(-1)
-            return (
-                dlam * lv[..., None, None]
-                + lam[..., :, None] * torch.einsum("bnrk,bnr->bnk", dlam, v)[..., None, :]
-            )
+            return dlam * lv[..., None, None] + lam[..., :, None] * (v[..., None, :] @ dlam)
 
         G = d_proj(ns)
         if self.objective == "eq10":

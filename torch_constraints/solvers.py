@@ -120,7 +120,7 @@ class BasisLeastSquares:
                 r, G = self._point_jacobian(z, sl)
                 r, G = self._weighted(r, sl), self._weighted_jac(G, sl)
                 cost += 0.5 * r.square().sum((-1, -2))
-                g += torch.einsum("bnm,bnk->bmk", beta, torch.einsum("bnlk,bnl->bnk", G, r))
+                g += beta.transpose(1, 2) @ (r[..., None, :] @ G).squeeze(-2)
                 L = G.shape[-2]
                 if L <= K:
                     # Form the chunk's Jacobian rows (L*M*K per point) and take J^T J.
@@ -129,7 +129,7 @@ class BasisLeastSquares:
                     if len(chunks) == 1:
                         H.zero_()
                     # Cheaper when L > K: sum_n beta_n beta_n^T (x) G_n^T G_n (M*K*K per point).
-                    GtG = torch.einsum("bnlk,bnlj->bnkj", G, G)
+                    GtG = G.transpose(-1, -2) @ G
                     T = (beta[..., :, None, None] * GtG[..., None, :, :]).flatten(2)
                     H += (T.transpose(1, 2) @ beta).view(B, M, K, K, M).permute(0, 1, 2, 4, 3)
         H = H.reshape(B, M * K, M * K)

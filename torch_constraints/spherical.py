@@ -13,14 +13,27 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["angles_to_unit", "angles_to_unit_jacobian", "unit_to_angles", "complement_unit", "last_row"]
+__all__ = [
+    "angles_to_unit",
+    "angles_to_unit_jacobian",
+    "unit_and_jacobian",
+    "unit_to_angles",
+    "complement_unit",
+    "last_row",
+]
 
 
 def angles_to_unit(theta: Tensor) -> Tensor:
     """Eq. (13): angles ``theta (..., Q-1)`` to unit vectors ``(..., Q)``; differentiable."""
-    ones = theta.new_ones(*theta.shape[:-1], 1)
-    sin_prod = torch.cat([ones, torch.cumprod(torch.sin(theta), dim=-1)], dim=-1)  # (..., Q)
-    cos_tail = torch.cat([torch.cos(theta), ones], dim=-1)
+    if theta.shape[-1] == 1:  # Q = 2: (cos, sin), the same values as the products below
+        return torch.cat([torch.cos(theta), torch.sin(theta)], dim=-1)
+    return _unit(theta, torch.sin(theta), torch.cos(theta), theta.new_ones(*theta.shape[:-1], 1))
+
+
+def _unit(theta: Tensor, s: Tensor, c: Tensor, ones: Tensor) -> Tensor:
+    """Eq. (13) from ``s = sin theta``, ``c = cos theta`` and ``ones (..., 1)``."""
+    sin_prod = torch.cat([ones, torch.cumprod(s, dim=-1)], dim=-1)  # (..., Q)
+    cos_tail = torch.cat([c, ones], dim=-1)
     return sin_prod * cos_tail
 
 
@@ -32,24 +45,44 @@ def angles_to_unit_jacobian(theta: Tensor) -> Tensor:
     (``cos theta_Q := 1``); the last is a cumulative product with ``sin theta_k`` swapped for
     ``cos theta_k``, so no division by a vanishing sine is needed.
     """
+    return unit_and_jacobian(theta)[1]
+
+
+def unit_and_jacobian(theta: Tensor) -> tuple[Tensor, Tensor]:
+    """Eq. (13) and its Jacobian, :func:`angles_to_unit` and :func:`angles_to_unit_jacobian`
+    of ``theta`` from one evaluation of its sines and cosines (the same values)."""
     K = theta.shape[-1]
     s, c = torch.sin(theta), torch.cos(theta)
+    if K == 1:  # Q = 2: a = (cos, sin), da/dtheta = (-sin, cos); the general products' values
+        return torch.cat([c, s], -1), torch.cat([-s, c], -1)[..., None]
     ones = theta.new_ones(*theta.shape[:-1], 1)
-    eye = torch.eye(K, dtype=torch.bool, device=theta.device)
+    a = _unit(theta, s, c, ones)
+    swap, above, on = _jacobian_masks(K, theta.device)
     # Row k: the sines with the k-th replaced by its cosine; cumulative products along q.
-    swapped = torch.where(
-        eye, c[..., None, :].expand(*theta.shape, K), s[..., None, :].expand(*theta.shape, K)
-    )
+    shape = (*theta.shape, K)
+    swapped = torch.where(swap, c[..., None, :].expand(shape), s[..., None, :].expand(shape))
     cp = torch.cat([ones[..., None].expand(*theta.shape, 1), torch.cumprod(swapped, -1)], -1)  # (..., K, Q)
     cos_tail = torch.cat([c, ones], -1)  # (..., Q)
     lower = cp * cos_tail[..., None, :]  # entry [k, j] = d a_j / d theta_k for j > k
     S = torch.cat([ones, torch.cumprod(s, -1)], -1)  # (..., Q): prod_{q<j} sin theta_q
     diag = -S[..., :K] * s  # (..., K)
-    j = torch.arange(K + 1, device=theta.device)
-    k = torch.arange(K, device=theta.device)[:, None]
-    Jt = torch.where(j > k, lower, torch.zeros_like(lower))
-    Jt = torch.where(j == k, diag[..., :, None].expand_as(Jt), Jt)
-    return Jt.transpose(-1, -2)
+    Jt = torch.where(above, lower, torch.zeros_like(lower))
+    Jt = torch.where(on, diag[..., :, None].expand_as(Jt), Jt)
+    return a, Jt.transpose(-1, -2)
+
+
+_MASKS: dict = {}
+
+
+def _jacobian_masks(K: int, device: torch.device) -> tuple[Tensor, Tensor, Tensor]:
+    """``k == q`` ``(K, K)``, ``j > k`` and ``j == k`` ``(K, K + 1)`` (built once per size and
+    device: the Jacobian is taken at every solver iteration)."""
+    key = (K, str(device))
+    if key not in _MASKS:
+        j = torch.arange(K + 1, device=device)
+        k = torch.arange(K, device=device)[:, None]
+        _MASKS[key] = (torch.eye(K, dtype=torch.bool, device=device), j > k, j == k)
+    return _MASKS[key]
 
 
 def unit_to_angles(a: Tensor) -> Tensor:
