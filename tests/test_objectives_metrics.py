@@ -300,3 +300,20 @@ def test_metrics_zero_for_exact_components_random():
 def test_public_objectives_module():
     assert objectives.eq10 is eq10
     assert set(objectives.__all__) >= {"eq6", "eq8", "eq9", "eq10", "eq12", "null_space_projector"}
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
+def test_sum_last_is_torch_sum_to_the_bit(n, dtype):
+    """The solvers' short-row sum equals ``x.sum(-1)`` exactly, on small and large tensors
+    (large ones are reduced in parallel chunks), contiguous or not."""
+    from torch_constraints._ops import sum_last
+
+    g = torch.Generator().manual_seed(n)
+    for shape in [(3, n), (2400, 150, n), (7, 1, n)]:
+        x = torch.randn(*shape, generator=g, dtype=torch.float64).to(dtype) * 10 ** torch.randint(
+            -8, 8, shape, generator=g
+        ).to(dtype)
+        for t in (x, x.transpose(0, -2) if x.ndim > 2 else x.T.contiguous().T):
+            assert torch.equal(sum_last(t), t.sum(-1))
+            assert torch.equal(sum_last(t, keepdim=True), t.sum(-1, keepdim=True))

@@ -12,6 +12,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
+from ._ops import sum_last
 from .basis import RBFBasis
 from .objectives import eq6_residual, row_space_projector
 from .spherical import angles_to_unit, complement_unit, last_row, unit_and_jacobian
@@ -84,9 +85,9 @@ class NullSpaceResidual:
     def linearize(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
         """Residual ``(B, n, 1)`` and its analytic Jacobian ``dr/dz (B, n, 1, Q)``."""
         u = self.U[:, sl]
-        sq = z.square().sum(-1, keepdim=True)
+        sq = sum_last(z.square(), keepdim=True)
         s = (sq + self.eps**2).sqrt()
-        num = (z * u).sum(-1, keepdim=True) - sq
+        num = sum_last(z * u, keepdim=True) - sq
         r = num / s
         G = (u - 2 * z) / s - (r / s.square()) * z
         return r, G[..., None, :]
@@ -221,7 +222,7 @@ class RowResidual:
             return r, r.new_zeros(*r.shape, K)
 
         def d_proj(v):  # d (lam (lam . v)) / d theta, (B, n, R, K)
-            lv = (lam * v).sum(-1)
+            lv = sum_last(lam * v)
             return dlam * lv[..., None, None] + lam[..., :, None] * (v[..., None, :] @ dlam)
 
         G = d_proj(ns)

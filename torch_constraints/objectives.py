@@ -10,6 +10,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ._ops import sum_last
+
 __all__ = [
     "eq6",
     "eq6_residual",
@@ -33,8 +35,8 @@ def eq6_residual(U_ns: Tensor, U: Tensor, eps: float = 1e-9) -> Tensor:
     The denominator is ``sqrt(||u_ns||^2 + eps^2)`` so the residual stays finite where
     ``u_ns -> 0``; ``eps`` is in the units of ``U`` (the library normalises ``U`` first).
     """
-    sq = U_ns.square().sum(-1)
-    return ((U_ns * U).sum(-1) - sq) / (sq + eps**2).sqrt()
+    sq = sum_last(U_ns.square())
+    return (sum_last(U_ns * U) - sq) / (sq + eps**2).sqrt()
 
 
 def eq6(U_ns: Tensor, U: Tensor, eps: float = 1e-9) -> Tensor:

@@ -13,6 +13,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ._ops import sum_last
+
 __all__ = [
     "angles_to_unit",
     "angles_to_unit_jacobian",
@@ -112,7 +114,7 @@ def complement_unit(v: Tensor, rows: Tensor | None, eps: float | None = None) ->
     if rows is not None and rows.shape[-2] > 0:
         v = v - torch.einsum("...sr,...s->...r", rows, torch.einsum("...sr,...r->...s", rows, v))
     eps = eps if eps is not None else torch.finfo(v.dtype).eps
-    return v / (v.square().sum(-1, keepdim=True) + eps**2).sqrt()
+    return v / (sum_last(v.square(), keepdim=True) + eps**2).sqrt()
 
 
 def last_row(rows: Tensor) -> Tensor:
