@@ -99,10 +99,17 @@ class BasisLeastSquares:
         CW, ridge = self._penalty(W)
         return total + 0.5 * ridge * CW.square().sum((-1, -2))
 
+    def _sqrt_weight(self, sl: slice) -> Tensor:
+        """``sqrt(weight)`` at the points ``sl`` (taken once per problem, not per linearisation)."""
+        root = self.__dict__.get("_root")
+        if root is None:
+            root = self.__dict__["_root"] = self.weight.sqrt()
+        return root[:, sl]
+
     def _weighted(self, r: Tensor, sl: slice) -> Tensor:
         if self.weight is None:
             return r
-        return r * self.weight[:, sl, None].sqrt()
+        return r * self._sqrt_weight(sl)[..., None]
 
     def linearize(self, W: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Cost ``(B,)``, gradient ``(B, M*K)`` and Gauss–Newton matrix ``(B, M*K, M*K)``."""
@@ -112,7 +119,6 @@ class BasisLeastSquares:
         chunks = list(self._chunks())
         # one chunk (the usual case): J^T J is written into H, not added to zeros
         H = W.new_empty(B, M, K, M, K) if len(chunks) == 1 else W.new_zeros(B, M, K, M, K)
-        eye = torch.eye(K, dtype=W.dtype, device=W.device)
         with torch.no_grad():
             for sl in chunks:
                 beta = self.beta[:, sl]
@@ -141,7 +147,7 @@ class BasisLeastSquares:
         Cm = torch.eye(M, dtype=W.dtype, device=W.device)
         if self.ridge_to_mean:
             Cm = Cm - 1.0 / M
-        H = H + ridge[:, None, None] * torch.kron(Cm, eye)
+        H = H + ridge[:, None, None] * torch.kron(Cm, torch.eye(K, dtype=W.dtype, device=W.device))
         return cost, g.reshape(B, M * K), H
 
     def _point_jacobian(self, z: Tensor, sl: slice) -> tuple[Tensor, Tensor]:
@@ -164,7 +170,7 @@ class BasisLeastSquares:
     def _weighted_jac(self, G: Tensor, sl: slice) -> Tensor:
         if self.weight is None:
             return G
-        return G * self.weight[:, sl, None, None].sqrt()
+        return G * self._sqrt_weight(sl)[..., None, None]
 
     def subset(self, idx: Tensor) -> BasisLeastSquares:
         """The problems ``idx`` alone (used to run LBFGS one problem at a time)."""
