@@ -163,7 +163,7 @@ class RowResidual:
         Lam = torch.cat([prev, complement_unit(a, prev)[..., None, :]], dim=-2)
         lam = Lam[..., -1, :]
         Pp = self._complement(prev, sl)
-        p_norm = _mv(Pp, a).norm(dim=-1).clamp_min(torch.finfo(z.dtype).eps)
+        p_norm = torch.linalg.vector_norm(_mv(Pp, a), dim=-1).clamp_min(torch.finfo(z.dtype).eps)
         dlam = (Pp - lam[..., :, None] * lam[..., None, :]) @ Ja
         return Lam, dlam / p_norm[..., None, None]
 

@@ -313,14 +313,15 @@ def levenberg_marquardt(
         rho = actual / pred.clamp_min(tiny)
         acc = ok & torch.isfinite(c_new) & (actual > 0) & (pred > 0)
         a1 = acc[:, None]
-        shrink = torch.clamp(1 - (2 * rho - 1) ** 3, min=1.0 / 3.0)
+        # 1 - (2 rho - 1)^3, by torch functions (the operators' Python wrappers cost more)
+        shrink = torch.clamp(torch.rsub(torch.pow(2 * rho - 1, 3), 1), min=1.0 / 3.0)
         sc_new = torch.where(a1, torch.maximum(sca, H_new.diagonal(dim1=-2, dim2=-1)), sca)
         wn, gn = torch.where(a1, w_new, wa), torch.where(a1, g_new, ga)
         cn, mun = torch.where(acc, c_new, ca), torch.where(acc, mua * shrink, mua * nua)
         nun = torch.where(acc, torch.full_like(nua, 2.0), nua * 2)
         state = (wn, gn, _keep_rejected(H_new, Ha, acc), cn, mun, nun, sc_new, fla)
         small_red = acc & (actual <= ftol * ca) & (pred <= ftol * ca)
-        small_step = step.norm(dim=-1) <= xtol * (wn.norm(dim=-1) + xtol)
+        small_step = _norm(step) <= xtol * (_norm(wn) + xtol)
         small_grad = gn.abs().amax(-1) <= gtol * (1 + cn)
         exact = cn <= fla
         stuck = mun > 1e30
@@ -346,6 +347,11 @@ def levenberg_marquardt(
     w[ids[live]] = state[0][live]  # those stopped by max_iter
     bar.close()
     return w.view(B, M, K), SolveInfo(cost, iters, converged, history)
+
+
+def _norm(x: Tensor) -> Tensor:
+    """``x.norm(dim=-1)`` without its Python dispatch (the same kernel)."""
+    return torch.linalg.vector_norm(x, dim=-1)
 
 
 def _keep_rejected(H_new: Tensor, H: Tensor, acc: Tensor) -> Tensor:
