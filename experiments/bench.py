@@ -1,8 +1,9 @@
 """Speed benchmarks, printed and written to ``experiments/results/bench.md``.
 
-(a) the median single Table I trial (steps 1–3, 150 points, one problem per call) and the whole
-of Table I (150 trials, batched per policy); (b) Levenberg–Marquardt against torch.optim.LBFGS on
-the same single trials; (c) one Table II trial of the planar arm (2 500 points) for both methods;
+(a) the median single Table I trial (steps 1–3, 150 points, one problem per call; with the
+default threads and with one) and the whole of Table I (150 trials, batched per policy);
+(b) Levenberg–Marquardt against torch.optim.LBFGS on the same single trials; (c) one Table II
+trial of the planar arm (2 500 points) for both methods;
 (d) batched FK + Jacobians of the arm's URDF chain (pytorch-kinematics) at N = 1e4 and 1e5;
 (e) one planar-arm problem (Q = 3, rank 2, steps 1–3, library defaults) at N = 1e3 … 1e6, each
 in a fresh process for its wall time and peak RSS; (f) B = 1, 10, 150 toy problems of 150 points
@@ -240,6 +241,17 @@ def main(argv=None) -> None:
         singles[policy] = single_trials(policy, 10, device=dev)
         print(f"single trial {policy}: median {statistics.median(singles[policy]):.3f} s")
     all_single = [t for ts in singles.values() for t in ts]
+    # One problem of 150 points is thousands of tiny ops: a second intra-op thread only adds
+    # synchronisation there (on these shared 2-core machines it was often 2-3x slower).
+    single1 = []
+    if dev is None and torch.get_num_threads() > 1:
+        n_threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            single1 = [t for policy in toy.POLICIES for t in single_trials(policy, 10)]
+        finally:
+            torch.set_num_threads(n_threads)
+        print(f"single trial, 1 thread: median {statistics.median(single1):.3f} s")
     table1 = {}
     for policy in toy.POLICIES:
         d = toy.generate(policy, 150, trials=50, seed=toy.POLICIES.index(policy))
@@ -265,6 +277,11 @@ def main(argv=None) -> None:
     lines.append(
         f"| single Table I trial, all policies (median of 30) | {statistics.median(all_single):.3f} s |"
     )
+    if single1:
+        lines.append(
+            "| **single Table I trial, all policies, `torch.set_num_threads(1)`** (median of 30) "
+            f"| **{statistics.median(single1):.3f} s** |"
+        )
     for policy in toy.POLICIES:
         lines.append(f"| Table I, {policy}: 50 trials in one batched call | {table1[policy]:.2f} s |")
     lines.append(f"| **Table I, all 150 trials** (three calls) | **{total:.2f} s** |")
@@ -317,8 +334,11 @@ both see the same machine state.
 
 Steps 1–3 (eq. 6; rows by eq. 8, the last refined by eq. 10; rank by eq. 10) with default
 options, float64, on {where}. Made by `python experiments/bench.py`; times exclude one
-warm-up call per process. The C peer, for comparison: ~0.15–0.19 s per trial, ~45 s for the
-150 trials, and it aborts in 29–56 % of trials.
+warm-up call per process. The C peer, for comparison (single-threaded): ~0.15–0.19 s per trial,
+~45 s for the 150 trials, and it aborts in 29–56 % of trials. A single 150-point problem is
+thousands of tiny tensor ops, where a second intra-op thread only adds synchronisation: it is
+also timed with one thread (`torch.set_num_threads(1)`, what we recommend for one small
+problem; batches of problems gain from the second core).
 
 {chr(10).join(lines)}
 
