@@ -649,6 +649,12 @@ def learn_constraints(
     Returns:
         a :class:`LearnedConstraints`.
 
+    Performance:
+        one problem of a few hundred points is thousands of tiny tensor operations: on a
+        machine with few cores ``torch.set_num_threads(1)`` makes it faster (a Table I trial:
+        0.12 s, against 0.16–0.7 s with two threads on a busy 2-core machine). Independent
+        problems batched as ``(B, N, P)`` are solved together and do use more threads.
+
     Example:
         >>> import torch_constraints as tc
         >>> from torch_constraints.systems import toy
