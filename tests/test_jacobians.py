@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from torch_constraints.models import NullSpaceResidual, RowResidual
-from torch_constraints.spherical import _unit, angles_to_unit, angles_to_unit_jacobian, unit_and_jacobian
+from torch_constraints.spherical import _products, angles_to_unit, angles_to_unit_jacobian, unit_and_jacobian
 
 DT = torch.float64
 
@@ -33,7 +33,7 @@ def test_unit_and_jacobian_are_the_separate_functions_to_the_bit(K):
     a, J = unit_and_jacobian(theta)
     assert torch.equal(a, angles_to_unit(theta))
     assert torch.equal(J, angles_to_unit_jacobian(theta))
-    general = _unit(theta, torch.sin(theta), torch.cos(theta), theta.new_ones(*theta.shape[:-1], 1))
+    general = _products(torch.sin(theta), torch.cos(theta), theta.new_ones(*theta.shape[:-1], 1))
     assert torch.equal(a, general)
 
 

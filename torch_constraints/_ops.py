@@ -19,3 +19,9 @@ def sum_last(x: Tensor, keepdim: bool = False) -> Tensor:
     for i in range(2, n):
         out = out + x[..., i]
     return out[..., None] if keepdim else out
+
+
+def mv(M: Tensor, v: Tensor) -> Tensor:
+    """``M v`` over leading batch dimensions: ``M (..., I, J)``, ``v (..., J)`` -> ``(..., I)``
+    (one batched matrix product; the same values as ``einsum("...ij,...j->...i")``)."""
+    return (M @ v[..., None]).squeeze(-1)

@@ -9,14 +9,11 @@ projections; leading batch dimensions are kept.
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor
 
+from ._ops import mv
+
 __all__ = ["total_variance", "nppe", "npoe", "nnce", "nupe", "ncpe"]
-
-
-def _mv(M: Tensor, v: Tensor) -> Tensor:
-    return torch.einsum("...ij,...j->...i", M, v)
 
 
 def total_variance(U: Tensor) -> Tensor:
@@ -26,14 +23,14 @@ def total_variance(U: Tensor) -> Tensor:
 
 def nppe(N_true: Tensor, N_learnt: Tensor, pi: Tensor, U: Tensor) -> Tensor:
     """Eq. (14): ``1/(N sigma_u^2) sum_n ||N_n pi_n - N~_n pi_n||^2``."""
-    err = _mv(N_true, pi) - _mv(N_learnt, pi)
+    err = mv(N_true, pi) - mv(N_learnt, pi)
     return err.square().sum(-1).mean(-1) / total_variance(U)
 
 
 def npoe(N_learnt: Tensor, U_ns: Tensor, U_ts: Tensor, U: Tensor) -> Tensor:
     """Eq. (15): ``1/(N sigma_u^2) sum_n ||u_ns - N~ u_ns||^2 + ||N~ u_ts||^2`` with the *true*
     components ``U_ns``, ``U_ts``; zero only if ``N~`` satisfies eq. (10) exactly."""
-    e = (U_ns - _mv(N_learnt, U_ns)).square().sum(-1) + _mv(N_learnt, U_ts).square().sum(-1)
+    e = (U_ns - mv(N_learnt, U_ns)).square().sum(-1) + mv(N_learnt, U_ts).square().sum(-1)
     return e.mean(-1) / total_variance(U)
 
 
@@ -53,4 +50,4 @@ def nupe(pi: Tensor, pi_learnt: Tensor) -> Tensor:
 def ncpe(N_true: Tensor, pi: Tensor, pi_learnt: Tensor) -> Tensor:
     """Normalised constrained policy error: ``1/(N sigma_pi^2) sum_n ||N_n (pi_n - pi~_n)||^2``
     with the *true* projection ``N``: the error that shows in constrained motion."""
-    return _mv(N_true, pi - pi_learnt).square().sum(-1).mean(-1) / total_variance(pi)
+    return mv(N_true, pi - pi_learnt).square().sum(-1).mean(-1) / total_variance(pi)

@@ -12,7 +12,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
-from ._ops import sum_last
+from ._ops import mv, sum_last
 from .basis import RBFBasis
 from .objectives import eq6_residual, row_space_projector
 from .spherical import angles_to_unit, complement_unit, last_row, unit_and_jacobian
@@ -34,15 +34,13 @@ def append_row(prev: Tensor, theta: Tensor) -> Tensor:
     determined and ``theta`` is ignored."""
     R = prev.shape[-1]
     if prev.shape[-2] == R - 1:
-        lam = last_row(prev)
-    else:
-        lam = complement_unit(angles_to_unit(theta), prev)
-    return torch.cat([prev, lam[..., None, :]], dim=-2)
+        return torch.cat([prev, last_row(prev)[..., None, :]], dim=-2)
+    return _append_unit(prev, angles_to_unit(theta))
 
 
-def _mv(P: Tensor, v: Tensor) -> Tensor:
-    """``P v`` per point: ``P (..., I, J)``, ``v (..., J)``."""
-    return (P @ v[..., None]).squeeze(-1)
+def _append_unit(prev: Tensor, a: Tensor) -> Tensor:
+    """``prev`` and the unit vector ``a`` projected into their orthogonal complement."""
+    return torch.cat([prev, complement_unit(a, prev)[..., None, :]], dim=-2)
 
 
 def _project(Lam: Tensor, v: Tensor) -> Tensor:
@@ -134,8 +132,8 @@ class RowResidual:
             Pts = _project(Lam, ts)
         else:
             P = row_space_projector(Lam @ self.Phi[:, sl])
-            Pns = _mv(P, ns)
-            Pts = _mv(P, ts)
+            Pns = mv(P, ns)
+            Pts = mv(P, ts)
         if self.objective == "eq10":
             return torch.cat([Pns, ts - Pts], dim=-1)
         return Pns
@@ -160,10 +158,10 @@ class RowResidual:
         of the new one: ``lam = p/|p|``, ``p = Pp a(theta)``, so
         ``d lam = (Pp - lam lam^T) (da/dtheta) / |p|`` (one evaluation of eq. 13 for both)."""
         a, Ja = unit_and_jacobian(z)
-        Lam = torch.cat([prev, complement_unit(a, prev)[..., None, :]], dim=-2)
+        Lam = _append_unit(prev, a)
         lam = Lam[..., -1, :]
         Pp = self._complement(prev, sl)
-        p_norm = torch.linalg.vector_norm(_mv(Pp, a), dim=-1).clamp_min(torch.finfo(z.dtype).eps)
+        p_norm = torch.linalg.vector_norm(mv(Pp, a), dim=-1).clamp_min(torch.finfo(z.dtype).eps)
         dlam = (Pp - lam[..., :, None] * lam[..., None, :]) @ Ja
         return Lam, dlam / p_norm[..., None, None]
 
@@ -187,8 +185,8 @@ class RowResidual:
         G = G + d[..., None, None] * torch.eye(G.shape[-1], dtype=A.dtype, device=A.device)
         Ginv_A = torch.linalg.solve(G, A)  # (B, n, s, Q) = A^+T
         P = A.transpose(-1, -2) @ Ginv_A
-        Pns = _mv(P, ns)
-        Pts = _mv(P, ts)
+        Pns = mv(P, ns)
+        Pts = mv(P, ts)
         r = torch.cat([Pns, ts - Pts], -1) if self.objective == "eq10" else Pns
         if determined:
             return r, r.new_zeros(*r.shape, K)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._ops import sum_last
+from ._ops import mv, sum_last
 
 __all__ = [
     "eq6",
@@ -22,10 +22,6 @@ __all__ = [
     "row_space_projector",
     "null_space_projector",
 ]
-
-
-def _mv(M: Tensor, v: Tensor) -> Tensor:
-    return torch.einsum("...ij,...j->...i", M, v)
 
 
 def eq6_residual(U_ns: Tensor, U: Tensor, eps: float = 1e-9) -> Tensor:
@@ -71,12 +67,12 @@ def null_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:
 
 def eq8(U_ns: Tensor, N: Tensor) -> Tensor:
     """Eq. (8): ``sum_n ||u_ns_n - N_n u_ns_n||^2``."""
-    return (U_ns - _mv(N, U_ns)).square().sum((-1, -2))
+    return (U_ns - mv(N, U_ns)).square().sum((-1, -2))
 
 
 def eq9(U_ts: Tensor, N: Tensor) -> Tensor:
     """Eq. (9): ``sum_n ||N_n u_ts_n||^2``."""
-    return _mv(N, U_ts).square().sum((-1, -2))
+    return mv(N, U_ts).square().sum((-1, -2))
 
 
 def eq10(U_ns: Tensor, U_ts: Tensor, N: Tensor) -> Tensor:

@@ -20,6 +20,7 @@ Two solvers share this problem description:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -99,12 +100,13 @@ class BasisLeastSquares:
         CW, ridge = self._penalty(W)
         return total + 0.5 * ridge * CW.square().sum((-1, -2))
 
+    @functools.cached_property
+    def _root_weight(self) -> Tensor:
+        """``sqrt(weight)``, taken once per problem, not per linearisation."""
+        return self.weight.sqrt()
+
     def _sqrt_weight(self, sl: slice) -> Tensor:
-        """``sqrt(weight)`` at the points ``sl`` (taken once per problem, not per linearisation)."""
-        root = self.__dict__.get("_root")
-        if root is None:
-            root = self.__dict__["_root"] = self.weight.sqrt()
-        return root[:, sl]
+        return self._root_weight[:, sl]
 
     def _weighted(self, r: Tensor, sl: slice) -> Tensor:
         if self.weight is None:
@@ -299,8 +301,9 @@ def levenberg_marquardt(
             work, pos, live = work.subset(keep), keep if pos is None else pos[keep], live[keep]
             state = tuple(t[keep] for t in state)
         wa, ga, Ha, ca, mua, nua, sca, fla = state
+        mu_d = mua[:, None] * sca  # the damping mu D (diagonal)
         damped = Ha.clone()  # H + mu D, adding to the diagonal only (no dense diag_embed)
-        damped.diagonal(dim1=-2, dim2=-1).add_(mua[:, None] * sca)
+        damped.diagonal(dim1=-2, dim2=-1).add_(mu_d)
         Lc, info = torch.linalg.cholesky_ex(damped)
         del damped
         ok = info == 0
@@ -308,7 +311,7 @@ def levenberg_marquardt(
         step = torch.nan_to_num(torch.where(ok[:, None], step, torch.zeros_like(step)), 0.0, 0.0, 0.0)
         w_new = wa + step
         c_new, g_new, H_new = work.linearize(w_new.view(-1, M, K))
-        pred = 0.5 * (step * (mua[:, None] * sca * step - ga)).sum(-1)
+        pred = 0.5 * (step * (mu_d * step - ga)).sum(-1)
         actual = ca - c_new
         rho = actual / pred.clamp_min(tiny)
         acc = ok & torch.isfinite(c_new) & (actual > 0) & (pred > 0)

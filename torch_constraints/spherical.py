@@ -27,13 +27,18 @@ __all__ = [
 
 def angles_to_unit(theta: Tensor) -> Tensor:
     """Eq. (13): angles ``theta (..., Q-1)`` to unit vectors ``(..., Q)``; differentiable."""
-    if theta.shape[-1] == 1:  # Q = 2: (cos, sin), the same values as the products below
-        return torch.cat([torch.cos(theta), torch.sin(theta)], dim=-1)
-    return _unit(theta, torch.sin(theta), torch.cos(theta), theta.new_ones(*theta.shape[:-1], 1))
+    return _unit(torch.sin(theta), torch.cos(theta))
 
 
-def _unit(theta: Tensor, s: Tensor, c: Tensor, ones: Tensor) -> Tensor:
-    """Eq. (13) from ``s = sin theta``, ``c = cos theta`` and ``ones (..., 1)``."""
+def _unit(s: Tensor, c: Tensor) -> Tensor:
+    """Eq. (13) from ``s = sin theta`` and ``c = cos theta``."""
+    if s.shape[-1] == 1:  # Q = 2: (cos, sin), the same values as the products
+        return torch.cat([c, s], dim=-1)
+    return _products(s, c, s.new_ones(*s.shape[:-1], 1))
+
+
+def _products(s: Tensor, c: Tensor, ones: Tensor) -> Tensor:
+    """Eq. (13) as the products of its definition, ``ones (..., 1)``."""
     sin_prod = torch.cat([ones, torch.cumprod(s, dim=-1)], dim=-1)  # (..., Q)
     cos_tail = torch.cat([c, ones], dim=-1)
     return sin_prod * cos_tail
@@ -55,10 +60,10 @@ def unit_and_jacobian(theta: Tensor) -> tuple[Tensor, Tensor]:
     of ``theta`` from one evaluation of its sines and cosines (the same values)."""
     K = theta.shape[-1]
     s, c = torch.sin(theta), torch.cos(theta)
-    if K == 1:  # Q = 2: a = (cos, sin), da/dtheta = (-sin, cos); the general products' values
-        return torch.cat([c, s], -1), torch.cat([-s, c], -1)[..., None]
+    if K == 1:  # Q = 2: da/dtheta = (-sin, cos), the general products' values
+        return _unit(s, c), torch.cat([-s, c], -1)[..., None]
     ones = theta.new_ones(*theta.shape[:-1], 1)
-    a = _unit(theta, s, c, ones)
+    a = _products(s, c, ones)
     swap, above, on = _jacobian_masks(K, theta.device)
     # Row k: the sines with the k-th replaced by its cosine; cumulative products along q.
     shape = (*theta.shape, K)

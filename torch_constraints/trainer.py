@@ -135,12 +135,6 @@ def _merge(seqs: dict, choice: Tensor) -> dict:
     return out
 
 
-def _pad_rows(*active: Tensor) -> list[Tensor]:
-    """``active (B, S_i)`` flags padded with inactive rows to the longest ``S_i``."""
-    S = max(a.shape[1] for a in active)
-    return [torch.cat([a, a.new_zeros(a.shape[0], S - a.shape[1])], 1) for a in active]
-
-
 def _held_out_eq6(beta: Tensor, U: Tensor, W: Tensor, val: Tensor) -> Tensor:
     """Mean eq. (6) residual ``(B,)`` of ``u_ns = beta W`` on the points weighted by ``val``
     (``inf`` where it is not finite)."""
@@ -809,7 +803,11 @@ class Trainer:
             rep = lambda t: None if t is None else t.repeat(nR, *(1,) * (t.ndim - 1))  # noqa: E731
             self._ridges = torch.cat(ridges)
             both = self._grow(rep(beta_c), rep(Uns), rep(Uts), rep(Phi), R, S_max, kind, rep(tr), rep(va))
-            cands = [{k: both[k][i * B : (i + 1) * B] for k in ("active", "val")} for i in range(nR)]
+            cands = []
+            for i in range(nR):
+                sl = slice(i * B, (i + 1) * B)
+                cand = {k: both[k][sl] for k in ("active", "E", "val")}
+                cands.append({**cand, "weights": [W[sl] for W in both["weights"]]})
         else:  # one grow per ridge: a batch of copies would take other chunks of points
             cands = []
             for r in ridges:
@@ -821,11 +819,8 @@ class Trainer:
                 best, ridge = cand, r
                 continue
             better = cand["val"] < best["val"]
-            a, b = _pad_rows(cand["active"], best["active"])
-            best = {
-                "active": torch.where(better[:, None], a, b),
-                "val": torch.where(better, cand["val"], best["val"]),
-            }
+            val = torch.where(better, cand["val"], best["val"])
+            best = {**_merge({0: best, 1: cand}, better.long()), "val": val}
             ridge = torch.where(better, r, ridge)
         self._ridges = ridge
         return best, ridge
