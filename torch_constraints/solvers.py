@@ -113,14 +113,18 @@ class BasisLeastSquares:
             return r
         return r * self._sqrt_weight(sl)[..., None]
 
-    def linearize(self, W: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Cost ``(B,)``, gradient ``(B, M*K)`` and Gauss–Newton matrix ``(B, M*K, M*K)``."""
+    def linearize(self, W: Tensor, out: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """Cost ``(B,)``, gradient ``(B, M*K)`` and Gauss–Newton matrix ``(B, M*K, M*K)``,
+        written into ``out`` (a contiguous ``(B, M*K, M*K)`` array) when given."""
         B, M, K = self.B, self.M, self.K
         cost = W.new_zeros(B)
         g = W.new_zeros(B, M, K)
         chunks = list(self._chunks())
-        # one chunk (the usual case): J^T J is written into H, not added to zeros
-        H = W.new_empty(B, M, K, M, K) if len(chunks) == 1 else W.new_zeros(B, M, K, M, K)
+        if out is None:
+            out = W.new_empty(B, M * K, M * K)
+        H = out.view(B, M, K, M, K)
+        if len(chunks) > 1:  # one chunk (the usual case): J^T J is written into H, not added
+            H.zero_()
         with torch.no_grad():
             for sl in chunks:
                 beta = self.beta[:, sl]
@@ -128,8 +132,10 @@ class BasisLeastSquares:
                 r, G = self._point_jacobian(z, sl)
                 r, G = self._weighted(r, sl), self._weighted_jac(G, sl)
                 cost += 0.5 * r.square().sum((-1, -2))
-                g += beta.transpose(1, 2) @ (r[..., None, :] @ G).squeeze(-2)
                 L = G.shape[-2]
+                # sum_l r_l G_lk; one term (eq. 6): a product, not 360 000 1x1 matmuls (3 -> 1 ms)
+                rG = r * G[..., 0, :] if L == 1 else (r[..., None, :] @ G).squeeze(-2)
+                g += beta.transpose(1, 2) @ rG
                 if L <= K:
                     # Form the chunk's Jacobian rows (L*M*K per point) and take J^T J.
                     _add_gauss_newton(H.view(B, M * K, M * K), beta, G, add=len(chunks) > 1)
@@ -290,6 +296,8 @@ def levenberg_marquardt(
     # as solving each alone.
     work, pos, live = problem, None, torch.isfinite(cost)
     state = (w.clone(), g, H, cost.clone(), mu, nu, scale, floor)
+    del H
+    bufs = None
     bar = _Bar(progress, max_iter)
     for _ in range(max_iter):
         n_live = int(live.sum())
@@ -302,15 +310,17 @@ def levenberg_marquardt(
             state = tuple(t[keep] for t in state)
         wa, ga, Ha, ca, mua, nua, sca, fla = state
         mu_d = mua[:, None] * sca  # the damping mu D (diagonal)
-        damped = Ha.clone()  # H + mu D, adding to the diagonal only (no dense diag_embed)
+        if bufs is None or bufs.shape[0] != Ha.shape[0]:
+            bufs = _LMBuffers(Ha)
+        damped = bufs.damped  # H + mu D, adding to the diagonal only (no dense diag_embed)
+        damped.copy_(Ha)
         damped.diagonal(dim1=-2, dim2=-1).add_(mu_d)
-        Lc, info = torch.linalg.cholesky_ex(damped)
-        del damped
+        Lc, info = torch.linalg.cholesky_ex(damped, out=(bufs.factor, bufs.info))
         ok = info == 0
         step = torch.cholesky_solve(-ga[..., None], Lc).squeeze(-1)
         step = torch.nan_to_num(torch.where(ok[:, None], step, torch.zeros_like(step)), 0.0, 0.0, 0.0)
         w_new = wa + step
-        c_new, g_new, H_new = work.linearize(w_new.view(-1, M, K))
+        c_new, g_new, H_new = work.linearize(w_new.view(-1, M, K), bufs.take_spare())
         pred = 0.5 * (step * (mu_d * step - ga)).sum(-1)
         actual = ca - c_new
         rho = actual / pred.clamp_min(tiny)
@@ -323,6 +333,8 @@ def levenberg_marquardt(
         cn, mun = torch.where(acc, c_new, ca), torch.where(acc, mua * shrink, mua * nua)
         nun = torch.where(acc, torch.full_like(nua, 2.0), nua * 2)
         state = (wn, gn, _keep_rejected(H_new, Ha, acc), cn, mun, nun, sc_new, fla)
+        bufs.spare = Ha if Ha.shape == H_new.shape and Ha.is_contiguous() else None
+        del Ha
         small_red = acc & (actual <= ftol * ca) & (pred <= ftol * ca)
         small_step = _norm(step) <= xtol * (_norm(wn) + xtol)
         small_grad = gn.abs().amax(-1) <= gtol * (1 + cn)
@@ -350,6 +362,23 @@ def levenberg_marquardt(
     w[ids[live]] = state[0][live]  # those stopped by max_iter
     bar.close()
     return w.view(B, M, K), SolveInfo(cost, iters, converged, history)
+
+
+class _LMBuffers:
+    """Work arrays of one LM working set, reused across iterations: fresh ``(B, D, D)``
+    arrays each iteration are fresh pages for the kernel to fault in and zero (Table I's step
+    1: 2 400 problems, 20 MB per array, about 14 000 page faults per iteration before)."""
+
+    def __init__(self, H: Tensor):
+        self.shape = H.shape
+        self.damped = torch.empty_like(H, memory_format=torch.contiguous_format)
+        self.factor = torch.empty_like(self.damped).mT  # LAPACK's column-major layout
+        self.info = torch.empty(H.shape[0], dtype=torch.int32, device=H.device)
+        self.spare: Tensor | None = None  # a free Gauss-Newton array (the previous iterate's)
+
+    def take_spare(self) -> Tensor | None:
+        spare, self.spare = self.spare, None
+        return spare
 
 
 def _norm(x: Tensor) -> Tensor:

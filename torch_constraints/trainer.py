@@ -7,9 +7,11 @@ included) is one batched solve.
 from __future__ import annotations
 
 import contextlib
+import copy
 import itertools
 import math
 import numbers
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -28,6 +30,11 @@ AUTO_GRID_SIZES = (16, 25, 36, 49, 64)
 AUTO_KMEANS_SIZES = (10, 20, 50, 100)
 # Width factors (times the mean distance between centres) tried by ``ns_width="auto"``.
 NS_WIDTHS = (0.35, 0.7, 1.4, 2.8)
+# ``workers="auto"`` splits a batch over threads from this many problems per thread: Table I's
+# 150-point toy on two cores, one call (seconds, one thread-batch against two halves): B = 2:
+# 0.16 / 0.37, 10: 0.40 / 0.51, 30: 0.88 / 0.88, 50: 1.54 / 1.34, 150: 4.6 / 4.1. Small batches
+# are many tiny ops, and two Python threads then wait on each other for the interpreter.
+SPLIT_MIN_PROBLEMS = 16
 # Ridges ``row_ridge="auto"`` chooses between per problem by held-out eq. (10): none, and the one
 # that helped Algorithm 2 on the arm (results/row_ridge.md) but stops fast-turning toy rows.
 AUTO_ROW_RIDGES = (0.0, 1e-4)
@@ -135,6 +142,86 @@ def _merge(seqs: dict, choice: Tensor) -> dict:
     return out
 
 
+def _normalise(U: Tensor) -> tuple[Tensor, Tensor]:
+    """``U / scale`` and ``scale (B,)``, the RMS of each problem's ``U`` (> 0, checked by the
+    API), taken in a power-of-two unit (exact) where squares of ``U`` would under- or overflow."""
+    unit = length_unit(U.abs().amax((-1, -2)))
+    scale = (U / unit[:, None, None]).square().sum(-1).mean(-1).sqrt() * unit
+    return U / scale[:, None, None], scale
+
+
+def _pad_rows(t: Tensor, S: int, value=0) -> Tensor:
+    """``t (B, s, ...)`` padded along dim 1 to ``S`` with ``value``."""
+    pad = t.new_full((t.shape[0], S - t.shape[1], *t.shape[2:]), value)
+    return torch.cat([t, pad], 1)
+
+
+def _merge_logs(logs: list[list], sizes: list[int]) -> list:
+    """The ``(tag, history (T, B_i, C))`` logs of the parts of a batch as one log over all
+    problems: the k-th entry of a tag in each part is joined (``nan`` where a part has none,
+    or past its iterations and restarts)."""
+    keys: list = []
+    tables = []
+    for log in logs:
+        seen: dict = {}
+        table = {}
+        for tag, hist in log:
+            key = (tag, seen.get(tag, 0))
+            seen[tag] = key[1] + 1
+            table[key] = hist
+            if key not in keys:
+                keys.append(key)
+        tables.append(table)
+    out = []
+    for key in keys:
+        hs = [t.get(key) for t in tables]
+        like = next(h for h in hs if h is not None)
+        T, C = max(h.shape[0] for h in hs if h is not None), max(h.shape[2] for h in hs if h is not None)
+        full = [like.new_full((T, b, C), math.nan) for b in sizes]
+        for f, h in zip(full, hs, strict=True):
+            if h is not None:
+                f[: h.shape[0], :, : h.shape[2]] = h
+        out.append((key[0], torch.cat(full, 1)))
+    return out
+
+
+def _cat_basis(bases) -> RBFBasis:
+    return RBFBasis(torch.cat([b.centres for b in bases]), torch.cat([b.width for b in bases]))
+
+
+def _concat_fits(fits: list) -> tuple:
+    """The results of :meth:`Trainer._fit` on consecutive parts of a batch as one result."""
+    ns_models, cms, Uns, infos = zip(*fits, strict=True)
+    ns = None
+    if ns_models[0] is not None:
+        ns = NullSpaceComponent(
+            _cat_basis([m.basis for m in ns_models]),
+            torch.cat([m.weight.detach() for m in ns_models]),
+            torch.cat([m.scale for m in ns_models]),
+        )
+    S = max(len(c.weights) for c in cms)
+    weights = []
+    for s in range(S):
+        like = next(c.weights[s] for c in cms if len(c.weights) > s).detach()
+        pad = lambda c: like.new_zeros(len(c.active), *like.shape[1:])  # noqa: E731, B023
+        weights.append(torch.cat([c.weights[s].detach() if len(c.weights) > s else pad(c) for c in cms]))
+    active = torch.cat([_pad_rows(c.active, S, False) for c in cms])
+    cm = ConstraintModel(_cat_basis([c.basis for c in cms]), weights, active, cms[0].row_dim, cms[0].features)
+    i0 = infos[0]
+    cat = lambda name: None if getattr(i0, name) is None else torch.cat([getattr(i, name) for i in infos])  # noqa: E731
+    info = TrainInfo(
+        cat("eq10"),
+        cat("ns_cost"),
+        i0.ns_basis,
+        i0.constraint_basis,
+        torch.cat([_pad_rows(i.row_kind, S) for i in infos]),
+        _merge_logs([i.log for i in infos], [c.active.shape[0] for c in cms]),
+        cat("choice"),
+        cat("row_ridge"),
+    )
+    return ns, cm, torch.cat(Uns), info
+
+
 def _held_out_eq6(beta: Tensor, U: Tensor, W: Tensor, val: Tensor) -> Tensor:
     """Mean eq. (6) residual ``(B,)`` of ``u_ns = beta W`` on the points weighted by ``val``
     (``inf`` where it is not finite)."""
@@ -217,6 +304,11 @@ class Trainer:
             ``u`` itself as ``u_ns`` (planar arm, (z, psi): test NNCE 5.2e-2 random, see README).
         seed: seeds k-means, restarts and the validation split.
         progress: show tqdm bars: rank steps and the iterations of every LM solve.
+        workers: threads that share a batch of problems, each running whole solves on its part
+            with one torch thread (see :meth:`_fit_split`); ``"auto"``: on the CPU, torch's
+            intra-op thread count (``torch.get_num_threads()``) for batches of at least
+            :data:`SPLIT_MIN_PROBLEMS` problems per thread, else ``1``: one batched solve using
+            torch's threads. Torch's thread count is lowered for the call and restored after.
     """
 
     def __init__(
@@ -248,6 +340,7 @@ class Trainer:
         groups: Tensor | None = None,
         progress: bool = False,
         writer=None,
+        workers: int | str = "auto",
     ):
         self.ns_basis = ns_basis
         self.ns_width = ns_width
@@ -287,6 +380,11 @@ class Trainer:
         self.groups = groups
         self.progress = progress
         self.writer = writer
+        if workers != "auto" and (
+            isinstance(workers, bool) or not isinstance(workers, numbers.Integral) or workers < 1
+        ):
+            raise ValueError(f"workers must be a positive int or 'auto', got {workers!r}")
+        self.workers = workers
         self._trace: list | None = None  # (tag, history) of row solves, while logging
         self._problems: Tensor | None = None  # the problems of a solve on a subset (for _trace)
         self._n_problems = 0
@@ -923,29 +1021,88 @@ class Trainer:
         Returns the null-space model (``None`` when ``U_ns`` was given), the constraint model,
         ``u_ns`` at the training points ``(B, N, Q)`` and a :class:`TrainInfo`.
         """
+        # Everything that couples the problems or calls user code runs here, once: the
+        # features, and the one basis size that ns_basis="auto" picks for the whole batch.
+        Phi = features(X) if features is not None else None
+        M_ns = 0
+        if U_ns is None:
+            M_ns = self._ns_auto_size(X, _normalise(U)[0]) if self.ns_basis == "auto" else int(self.ns_basis)
+        n = self._n_workers(X)
+        if n == 1:
+            return self._fit(X, U, Phi, features, U_ns, M_ns)
+        return self._fit_split(X, U, Phi, features, U_ns, M_ns, n)
+
+    def _n_workers(self, X: Tensor) -> int:
+        """Threads that share the batch: ``workers``, or for ``"auto"`` torch's CPU threads
+        when the batch has at least :data:`SPLIT_MIN_PROBLEMS` problems per thread."""
+        if self.workers == "auto":
+            n = torch.get_num_threads() if X.device.type == "cpu" else 1
+            n = n if X.shape[0] >= SPLIT_MIN_PROBLEMS * n else 1
+        else:
+            n = int(self.workers)
+        return max(1, min(n, X.shape[0]))
+
+    def _fit_split(self, X, U, Phi, features, U_ns, M_ns: int, n: int):
+        """:meth:`_fit` on ``n`` parts of the batch in ``n`` threads, one torch thread each.
+
+        The problems are independent and every random draw is the same for each problem, so
+        each part computes what the whole batch computes for its problems: to the bit while
+        every solve fits in one chunk of points (:func:`~torch_constraints.solvers.one_chunk`;
+        tested) and parts hold two or more problems; to rounding otherwise (other chunks, or
+        torch's single-matrix kernels for a part of one). Algorithm 2's rows on the arm can
+        amplify such rounding (``experiments/results/fig5_sensitivity.md``): the committed
+        arm results are made with one thread, which never splits. Why threads: a solve is
+        thousands of small ops; torch's intra-op threads split each op and wait on one another,
+        while parts of the batch run whole solves side by side (``bench.md``: Table I).
+        Only the first part shows progress bars.
+        """
+        parts = torch.arange(X.shape[0], device=X.device).tensor_split(n)
+        pick = lambda t, idx: None if t is None else t[idx]  # noqa: E731
+        out: list = [None] * n
+        errors: list = [None] * n
+
+        def work(i: int, idx: Tensor) -> None:
+            try:
+                t = copy.copy(self)  # the trainer's per-fit state (traces, ridges) per thread
+                t.progress = self.progress and i == 0
+                out[i] = t._fit(X[idx], U[idx], pick(Phi, idx), features, pick(U_ns, idx), M_ns)
+            except BaseException as e:  # re-raised in the caller's thread
+                errors[i] = e
+
+        threads = torch.get_num_threads()
+        torch.set_num_threads(max(1, threads // n))
+        try:
+            pool = [threading.Thread(target=work, args=(i, idx), daemon=True) for i, idx in enumerate(parts)]
+            for th in pool:
+                th.start()
+            for th in pool:
+                th.join()
+        finally:
+            torch.set_num_threads(threads)
+        for e in errors:
+            if e is not None:
+                raise e
+        return _concat_fits(out)
+
+    def _fit(self, X, U, Phi, features, U_ns, M_ns: int):
+        """:meth:`fit` for one part of the batch (``Phi`` evaluated, ``M_ns`` chosen)."""
         B, N, Q = U.shape
         sub = self._selection_points(N, U.device)
-        # RMS of U, > 0 (checked by the API); taken in a power-of-two unit (exact) where
-        # squares of U would under- or overflow.
-        unit = length_unit(U.abs().amax((-1, -2)))
-        scale = (U / unit[:, None, None]).square().sum(-1).mean(-1).sqrt() * unit
-        Un = U / scale[:, None, None]
+        Un, scale = _normalise(U)
         log: list = []
 
         # Step 1: u_ns by eq. (6).
         if U_ns is None:
-            M_ns = self._ns_auto_size(X, Un) if self.ns_basis == "auto" else int(self.ns_basis)
             basis, W, ns_cost, info, _ = self._step1(X, Un, M_ns, sub)
             ns_model = NullSpaceComponent(basis, W, scale)
             Uns = basis(X) @ W
             log.append(("step1/eq6", torch.stack(info.history).view(-1, B, 1)))
         else:
-            M_ns, ns_model, Uns = 0, None, U_ns / scale[:, None, None]
+            ns_model, Uns = None, U_ns / scale[:, None, None]
             ns_cost = NullSpaceResidual(Un)(Uns, slice(None)).square().sum((-1, -2))
         Uts = Un - Uns
 
         # Step 2: rows, greedily, while eq. (10) falls.
-        Phi = features(X) if features is not None else None
         R = Phi.shape[-2] if Phi is not None else Q
         S_max = self.max_rank if self.max_rank is not None else min(R, Q)
         S_max = max(0, min(S_max, R))
