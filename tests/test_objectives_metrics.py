@@ -317,3 +317,18 @@ def test_sum_last_is_torch_sum_to_the_bit(n, dtype):
         for t in (x, x.transpose(0, -2) if x.ndim > 2 else x.T.contiguous().T):
             assert torch.equal(sum_last(t), t.sum(-1))
             assert torch.equal(sum_last(t, keepdim=True), t.sum(-1, keepdim=True))
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("R", [2, 3, 4, 5])
+def test_one_row_projection_is_the_matmuls_value_to_the_bit(R, dtype):
+    """``_project`` of one row by products and sequential adds equals the batched matmuls
+    ``(Lam v)^T Lam`` it replaces, exactly; more rows (and R > 4) keep the matmuls."""
+    from torch_constraints.models import _project
+
+    g = torch.Generator().manual_seed(R)
+    for s in (1, 2):
+        Lam = torch.randn(300, 150, s, R, generator=g, dtype=torch.float64).to(dtype)
+        v = torch.randn(300, 150, R, generator=g, dtype=torch.float64).to(dtype) * 1e3
+        ref = ((Lam @ v[..., None]).transpose(-1, -2) @ Lam).squeeze(-2)
+        assert torch.equal(_project(Lam, v), ref)

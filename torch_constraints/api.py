@@ -653,7 +653,10 @@ def learn_constraints(
         one problem of a few hundred points is thousands of tiny tensor operations: on a
         machine with few cores ``torch.set_num_threads(1)`` makes it faster (a Table I trial:
         0.12 s, against 0.16–0.7 s with two threads on a busy 2-core machine). Independent
-        problems batched as ``(B, N, P)`` are solved together and do use more threads.
+        problems batched as ``(B, N, P)`` are solved together; a batch of at least 16
+        problems per torch thread is split over the threads, each part one batched solve
+        with one torch thread (``workers=`` option of the
+        :class:`~torch_constraints.trainer.Trainer`; ``workers=1`` keeps one solve).
 
     Example:
         >>> import torch_constraints as tc

@@ -44,7 +44,14 @@ def _append_unit(prev: Tensor, a: Tensor) -> Tensor:
 
 
 def _project(Lam: Tensor, v: Tensor) -> Tensor:
-    """``Lam^T Lam v`` per point (``A^+ A v`` for orthonormal rows ``Lam (..., s, R)``)."""
+    """``Lam^T Lam v`` per point (``A^+ A v`` for orthonormal rows ``Lam (..., s, R)``).
+
+    One row (``s = 1``, the usual first row), ``R <= 4``: ``lam (lam . v)`` by products and
+    sequential adds, the matmuls' value to the bit (tested) at a quarter of their time (two
+    batched 1 x R products per point were 2 ms of a toy row solve's 375 x 150 points)."""
+    if Lam.shape[-2] == 1 and Lam.shape[-1] <= 4:
+        lam = Lam[..., 0, :]
+        return sum_last(lam * v, keepdim=True) * lam
     return ((Lam @ v[..., None]).transpose(-1, -2) @ Lam).squeeze(-2)
 
 
