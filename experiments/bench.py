@@ -266,6 +266,11 @@ def main(argv=None) -> None:
         tc.learn_constraints(X1, U1, device=dev)
         _sync(dev)
     print(f"Table I, 150 trials in one call: {t_one.seconds:.2f} s")
+    t_whole = None
+    if dev is None and torch.get_num_threads() > 1:  # the same without splitting the batch
+        with Timer() as t_whole:
+            tc.learn_constraints(X1, U1, workers=1)
+        print(f"Table I, one call, workers=1: {t_whole.seconds:.2f} s")
     lbfgs = single_trials("limit_cycle", 3, solver="lbfgs")
     lm = singles["limit_cycle"]
     lines.append("| measurement | value |")
@@ -286,6 +291,11 @@ def main(argv=None) -> None:
         lines.append(f"| Table I, {policy}: 50 trials in one batched call | {table1[policy]:.2f} s |")
     lines.append(f"| **Table I, all 150 trials** (three calls) | **{total:.2f} s** |")
     lines.append(f"| **Table I, all 150 trials in one batched call** | **{t_one.seconds:.2f} s** |")
+    if t_whole is not None:
+        lines.append(
+            f"| the same, `workers=1` (one solve on {torch.get_num_threads()} torch threads, "
+            f"not split over threads) | {t_whole.seconds:.2f} s |"
+        )
     lines.append(
         f"| single limit-cycle trial, solver='lbfgs' (median of 3) | {statistics.median(lbfgs):.2f} s "
         f"(LM: {statistics.median(lm):.3f} s) |"
@@ -338,7 +348,9 @@ warm-up call per process. The C peer, for comparison (single-threaded): ~0.15–
 ~45 s for the 150 trials, and it aborts in 29–56 % of trials. A single 150-point problem is
 thousands of tiny tensor ops, where a second intra-op thread only adds synchronisation: it is
 also timed with one thread (`torch.set_num_threads(1)`, what we recommend for one small
-problem; batches of problems gain from the second core).
+problem; batches of problems gain from the second core). Batches of at least 16 problems per
+torch thread are split over the threads (`workers="auto"`: each part one batched solve with
+one torch thread; Table I's 50- and 150-problem calls, B = 150 below).
 
 {chr(10).join(lines)}
 

@@ -1019,7 +1019,8 @@ class Trainer:
         """Learn from ``X (B, N, P)``, ``U (B, N, Q)``.
 
         Returns the null-space model (``None`` when ``U_ns`` was given), the constraint model,
-        ``u_ns`` at the training points ``(B, N, Q)`` and a :class:`TrainInfo`.
+        ``u_ns`` at the training points ``(B, N, Q)`` and a :class:`TrainInfo`. With more than
+        one worker (``workers``) the batch is split over threads (:meth:`_fit_split`).
         """
         # Everything that couples the problems or calls user code runs here, once: the
         # features, and the one basis size that ns_basis="auto" picks for the whole batch.
