@@ -2,8 +2,8 @@
 
 Each trial draws a constraint angle, 150 training and 150 test points; the model is learnt with
 the paper's settings (M = 16 RBFs on a 4x4 grid for both steps) and evaluated on the test
-points. All 50 trials of a policy are learnt in one batched call. Writes
-``experiments/results/table1.md``.
+points. The three policies' 150 trials are learnt in one batched call (each variant: one call).
+Writes ``experiments/results/table1.md``.
 
     python experiments/table1.py [--trials 50]
 """
@@ -11,6 +11,7 @@ points. All 50 trials of a policy are learnt in one batched call. Writes
 from __future__ import annotations
 
 import argparse
+from types import SimpleNamespace
 
 import torch
 from _common import Timer, evaluate, fmt, g, machine, parse_args, state_dependent_data, warm_up, write
@@ -25,9 +26,13 @@ PAPER = {  # Table I, x 1e-2: NNCE, NPPE, NPOE
 }
 
 
-def run(policy: str, trials: int, seed: int, **options):
+def data(policy: str, trials: int, seed: int):
     train = toy.generate(policy, 150, trials=trials, seed=seed)
-    test = toy.generate(policy, 150, trials=trials, seed=seed + 1000, theta=train.theta)
+    return train, toy.generate(policy, 150, trials=trials, seed=seed + 1000, theta=train.theta)
+
+
+def run(policy: str, trials: int, seed: int, **options):
+    train, test = data(policy, trials, seed)
     with Timer() as t:
         model = tc.learn_constraints(train.X, train.U, **options)
     errors = evaluate(model, test)
@@ -35,12 +40,28 @@ def run(policy: str, trials: int, seed: int, **options):
     return errors, ok, t.seconds
 
 
+def run_paper_settings(trials: int):
+    """The three policies' trials as one batch of independent problems (one call): per
+    policy, the errors ``{name: (trials,)}`` and the correct-rank share; and the seconds."""
+    sets = [data(p, trials, toy.POLICIES.index(p)) for p in toy.POLICIES]
+    cat = lambda k, which: torch.cat([getattr(s[which], k) for s in sets])  # noqa: E731
+    with Timer() as t:
+        model = tc.learn_constraints(cat("X", 0), cat("U", 0))
+    test = SimpleNamespace(**{k: cat(k, 1) for k in ("X", "U", "u_ns", "u_ts", "N", "pi")})
+    errors, ranks = evaluate(model, test), model.ranks
+    out = {}
+    for i, p in enumerate(toy.POLICIES):
+        sl = slice(i * trials, (i + 1) * trials)
+        out[p] = ({k: v[sl] for k, v in errors.items()}, (ranks[sl] == 1).float().mean().item())
+    return out, t.seconds
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=50)
     args = parse_args(ap, argv, threads=2)
     warm_up()
-    rows, total, all_ok, n_trials = [], 0.0, [], 0
+    rows, all_ok, n_trials = [], [], 0
     configs = [(p, {}, "paper settings (M = 16)") for p in toy.POLICIES]
     configs += [
         ("sinusoidal", {"ns_basis": 36}, "ns_basis = 36"),
@@ -49,16 +70,16 @@ def main(argv=None) -> None:
         ("limit_cycle", {"solver": "lbfgs"}, "solver = LBFGS"),
         ("sinusoidal", {"ns_basis": 49}, "ns_basis = 49"),
     ]
+    paper_runs, total = run_paper_settings(args.trials)
     for i, (policy, options, label) in enumerate(configs):
         # LBFGS solves one problem at a time (see the README): 10 trials keep this script short.
         trials = args.trials if i < 3 else min(args.trials, 10 if options.get("solver") == "lbfgs" else 50)
-        errors, ok, seconds = run(
-            policy, trials, seed=10 * i if i >= 3 else toy.POLICIES.index(policy), **options
-        )
-        if i < 3:
-            total += seconds
+        if i < 3:  # one call for the three policies: the seconds are shared out per trial
+            (errors, ok), seconds = paper_runs[policy], total * trials / (3 * args.trials)
             all_ok.append(ok)
             n_trials += trials
+        else:
+            errors, ok, seconds = run(policy, trials, seed=10 * i, **options)
         paper = PAPER[policy] if i < 3 else ("", "", "")
         print(f"{policy:12s} {label:24s} NPPE {fmt(errors['NPPE'])}  rank ok {ok:.0%}  {seconds:.2f} s")
         rows.append(
@@ -90,8 +111,9 @@ Levenberg–Marquardt. Made by `python experiments/table1.py` ({machine()}).
 |---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-The three paper-setting rows ({n_trials} trials) took **{total:.2f} s** in all (batched: the
-trials of a policy are one call), correct rank in **{sum(all_ok) / len(all_ok):.1%}** of them.
+The three paper-setting rows ({n_trials} trials) took **{total:.2f} s** in all (one batched call
+of {n_trials} independent problems: the errors of one call per policy, to every digit printed
+here), correct rank in **{sum(all_ok) / len(all_ok):.1%}** of them.
 "ms / trial" is the wall time of the batched call divided by the number of trials.
 
 ## A state-dependent constraint, same code
