@@ -127,8 +127,8 @@ On the arm the smaller budgets cost step 1 itself: NNCE about doubles (the 100-R
 the iterations that the toy's 16-RBF fits do not), so none of them is a default there either.
 
 Issue targets on the medians: linear ≤ 1e-5 ×10⁻² (1e-7 absolute), limit cycle ≤ 0.002,
-sinusoidal ≤ 0.5; correct rank ≥ 98 %. Table I ≤ 3 s (issue 5) from the defaults' 4.13 s in
-the fastest machine state measured (`bench.md`) needs a time share of at most 73 %. The
+sinusoidal ≤ 0.5; correct rank ≥ 98 %. Table I ≤ 3 s (issue 5): the defaults' time in one
+call is in `bench.md`; a share of at most 3 s over that time would be needed. The
 defaults are not changed here: any change of step 1 changes u~_ns at the rounding level on
 the arm too, and Algorithm 2's rows there follow such changes chaotically
 (`fig5_sensitivity.md`), so adopting one means remaking Table II, Fig. 5 and AR10.
