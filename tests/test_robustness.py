@@ -1320,6 +1320,16 @@ def test_load_bit_flips(tmp_path, small_model):
     )
 
 
+def test_digest_of_odd_strides():
+    """A size-1 dimension may carry any stride (a bit flip in a file's stride field did):
+    the file digest hashes the values, as of a standard-layout copy, instead of failing."""
+    from torch_constraints.api import _digest
+
+    odd = torch.as_strided(torch.arange(40, dtype=torch.float64), (1,), (33,))
+    assert _digest({"w": odd}) == _digest({"w": torch.tensor([0.0], dtype=torch.float64)})
+    assert _digest({"w": odd}) != _digest({"w": torch.tensor([1.0], dtype=torch.float64)})
+
+
 def test_load_inconsistent_shapes(tmp_path, small_model):
     d, model = small_model
     state = model.state()

@@ -494,7 +494,9 @@ def _digest(state: dict) -> str:
             for v in obj:
                 walk(v)
         elif isinstance(obj, Tensor):
-            t = obj.detach().cpu().contiguous()
+            # a clone, not .contiguous(): a size-1 dimension keeps any stride there (a
+            # corrupted file can hold one), which the byte view below refuses
+            t = obj.detach().cpu().clone(memory_format=torch.contiguous_format)
             h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
             h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
         else:
