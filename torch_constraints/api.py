@@ -18,7 +18,7 @@ from .basis import CENTRES, RBFBasis
 from .models import OBJECTIVES, ConstraintModel, NullSpaceComponent
 from .policy import POLICY_MODELS, MLPPolicy, RBFPolicy, fit_policy
 from .solvers import SOLVERS
-from .trainer import Trainer
+from .trainer import REFINES, Trainer
 
 __all__ = ["learn_constraints", "LearnedConstraints", "load", "FORMAT_VERSION"]
 
@@ -605,6 +605,7 @@ def learn_constraints(
     policy: str | None = None,
     policy_basis: int = 16,
     state_dependent: bool = True,
+    refine: str = "none",
     **trainer_options,
 ) -> LearnedConstraints:
     """Learn the task-space constraint ``A(x)`` from observations ``u = A^+ b + N pi``.
@@ -646,6 +647,12 @@ def learn_constraints(
         state_dependent: ``False`` learns a state-independent constraint (the same as
             ``constraint_basis=1``): Alg. 2 rows in closed form (eq. 10 is then a trace: the
             eigenvectors of ``sum u_ns u_ns^T - u_ts u_ts^T``), Alg. 1 a constant selection.
+        refine: ``"none"`` (Algorithm 2 as written) or ``"eq10"``: problems whose learnt
+            constraint is constant (Alg. 2, rank between 1 and ``Q - 1``) are then refitted by
+            eq. (10) minimised jointly over ``u~_ns`` (same number of RBFs; width and placement
+            by leave-one-out eq. 10) and ``A~``, in closed form, at the rank step 3 chose.
+            Table I at M = 16: sinusoidal median NPPE 1.4 -> 0.25 ×10⁻² (see the README);
+            ``model.train_info.refined`` says which problems were refitted.
         **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options.
 
     Returns:
@@ -707,6 +714,7 @@ def learn_constraints(
     _check_choice("objective", objective, OBJECTIVES)
     _check_choice("row_model", row_model, ROW_MODELS)
     _check_choice("solver", solver, SOLVERS)
+    _check_choice("refine", refine, REFINES)
     if max_rank is not None and (
         isinstance(max_rank, bool) or not isinstance(max_rank, (int, np.integer)) or max_rank < 0
     ):
@@ -760,6 +768,7 @@ def learn_constraints(
         groups=groups,
         progress=progress,
         writer=writer,
+        refine=refine,
         **trainer_options,
     )
     ns, cm, U_ns_fit, info = trainer.fit(X, U, phi, U_ns)
@@ -770,6 +779,7 @@ def learn_constraints(
         "objective": objective,
         "row_model": row_model,
         "solver": solver,
+        "refine": refine,
         "seed": int(seed),
         "dtype": str(dtype).replace("torch.", ""),
         "state_dim": P,

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from .basis import CENTRES
+from .trainer import REFINES
 
 PROG = "torch-constraints"
 #: The repository's experiment scripts (present in a source checkout / editable install).
@@ -256,6 +257,7 @@ def cmd_fit(args) -> int:
         centres=args.centres,
         max_rank=args.max_rank,
         seed=args.seed,
+        refine=args.refine,
         policy=None if args.policy == "none" else args.policy,
     )
     t0 = time.perf_counter()
@@ -523,6 +525,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     f.add_argument("--centres", choices=CENTRES, default="auto", help="RBF centres")
     f.add_argument("--max-rank", type=_nonneg_int, default=None, metavar="S", help="most rows (default Q)")
+    f.add_argument(
+        "--refine",
+        choices=REFINES,
+        default="none",
+        help="'eq10': refit constant constraints by eq. (10) jointly over u~_ns and A~ (closed form)",
+    )
     f.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     f.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
     f.add_argument("--log-dir", metavar="DIR", help="write a tensorboard run to DIR/RUN")

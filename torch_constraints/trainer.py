@@ -38,6 +38,11 @@ SPLIT_MIN_PROBLEMS = 16
 # Ridges ``row_ridge="auto"`` chooses between per problem by held-out eq. (10): none, and the one
 # that helped Algorithm 2 on the arm (results/row_ridge.md) but stops fast-turning toy rows.
 AUTO_ROW_RIDGES = (0.0, 1e-4)
+# RBF width factors (and, for grids, both placements) that ``refine="eq10"`` chooses among by
+# leave-one-out eq. (10). Wide widths make the normalised basis near-polynomial, which the
+# smooth toy policies want (linear, limit cycle: 8.0); the sinusoid wants ~0.4 (cells).
+REFINE_WIDTHS = (0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
+REFINES = ("none", "eq10")
 
 
 @dataclass
@@ -48,7 +53,8 @@ class TrainInfo:
     ``0`` constant, ``1`` state-dependent; ``log`` a list of ``(tag, history)`` with ``history``
     ``(iterations + 1, B, restarts)`` costs of one solve (recorded when the trainer has a
     ``writer``); ``choice (B,)`` the row model (``0`` constant, ``1`` mixed, ``2`` RBF);
-    ``row_ridge (B,)`` the ridge of each problem's state-dependent rows."""
+    ``row_ridge (B,)`` the ridge of each problem's state-dependent rows; ``refined (B,)``
+    whether ``refine="eq10"`` refitted the problem (``None``: not asked for)."""
 
     eq10: Tensor
     ns_cost: Tensor
@@ -58,6 +64,7 @@ class TrainInfo:
     log: list = field(default_factory=list)
     choice: Tensor | None = None
     row_ridge: Tensor | None = None
+    refined: Tensor | None = None
 
 
 def _val_orders(N: int, seed: int, groups: Tensor | None) -> Tensor:
@@ -218,6 +225,7 @@ def _concat_fits(fits: list) -> tuple:
         _merge_logs([i.log for i in infos], [c.active.shape[0] for c in cms]),
         cat("choice"),
         cat("row_ridge"),
+        cat("refined"),
     )
     return ns, cm, torch.cat(Uns), info
 
@@ -304,6 +312,12 @@ class Trainer:
             ``u`` itself as ``u_ns`` (planar arm, (z, psi): test NNCE 5.2e-2 random, see README).
         seed: seeds k-means, restarts and the validation split.
         progress: show tqdm bars: rank steps and the iterations of every LM solve.
+        refine: ``"none"`` (default: Algorithm 2 as written) or ``"eq10"``: after the rank is
+            chosen, every problem whose kept rows are all constant (Alg. 2, ``u_ns`` learnt by
+            step 1, rank between 1 and ``Q - 1``) is refitted by minimising eq. (10) *jointly*
+            over ``u_ns = W^T beta`` (the same number of RBFs) and the constant ``A``, in closed
+            form; the RBF width and placement come from leave-one-out eq. (10) (see
+            :meth:`_refine_eq10`). ``train_info.refined`` says which problems were refitted.
         workers: threads that share a batch of problems, each running whole solves on its part
             with one torch thread (see :meth:`_fit_split`); ``"auto"``: on the CPU, torch's
             intra-op thread count (``torch.get_num_threads()``) for batches of at least
@@ -341,6 +355,7 @@ class Trainer:
         progress: bool = False,
         writer=None,
         workers: int | str = "auto",
+        refine: str = "none",
     ):
         self.ns_basis = ns_basis
         self.ns_width = ns_width
@@ -385,6 +400,9 @@ class Trainer:
         ):
             raise ValueError(f"workers must be a positive int or 'auto', got {workers!r}")
         self.workers = workers
+        if refine not in REFINES:
+            raise ValueError(f"refine must be one of {REFINES}, got {refine!r}")
+        self.refine = refine
         self._trace: list | None = None  # (tag, history) of row solves, while logging
         self._problems: Tensor | None = None  # the problems of a solve on a subset (for _trace)
         self._n_problems = 0
@@ -1008,6 +1026,115 @@ class Trainer:
             prev = append_row(prev, beta_c @ W_s)
         return torch.stack(E, 1), (torch.stack(V, 1) if eval_weight is not None else None)
 
+    # ------------------------------------------------------------------ refine="eq10"
+    def _refine_candidates(self, X: Tensor, M: int) -> list[RBFBasis]:
+        """The bases that ``refine="eq10"`` chooses among: :data:`REFINE_WIDTHS` times the mean
+        distance between centres, for the grid and the cell-midpoint grid when ``M`` RBFs
+        can form one (``P <= 2``, ``M = k**P``), else for step 1's placement."""
+        P = X.shape[-1]
+        grid = P <= 2 and round(M ** (1.0 / P)) ** P == M and self.centres != "kmeans"
+        placements = ("grid", "cells") if grid else (self.centres,)
+        return [
+            RBFBasis.fit(X, M, c, seed=self.seed, width_scale=w) for c in placements for w in REFINE_WIDTHS
+        ]
+
+    @staticmethod
+    def _hat_basis(beta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Orthonormal columns ``Ub (B, N, M)`` of ``beta`` (directions below ``1e-10`` of the
+        largest singular value, ``1.2e-5`` in float32, dropped as zero columns) and the SVD
+        factors ``S, Vh`` for the least-squares weights."""
+        Ub, S, Vh = torch.linalg.svd(beta, full_matrices=False)
+        keep = S > max(1e-10, 100 * torch.finfo(beta.dtype).eps) * S[:, :1]
+        return Ub * keep[:, None, :].to(beta.dtype), torch.where(keep, S, torch.inf), Vh
+
+    def _loo_residuals(self, beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
+        """Leave-one-out residuals ``(B, N, Q)`` of the least-squares fit of ``U`` on ``beta``:
+        ``r_n / (1 - h_nn)`` (``h`` the hat matrix's diagonal, never formed as ``N x N``); with
+        ``groups`` leave-one-group-out, ``r_g + Ub_g (I - Ub_g^T Ub_g)^-1 Ub_g^T r_g``."""
+        Ub = self._hat_basis(beta)[0]
+        R = U - Ub @ (Ub.transpose(1, 2) @ U)
+        if groups is None:
+            h = Ub.square().sum(-1)
+            return R / (1 - h).clamp_min(1e-12)[..., None]
+        eye = torch.eye(Ub.shape[-1], dtype=U.dtype, device=U.device)
+        out = R.clone()
+        order = torch.argsort(groups, stable=True)
+        counts = torch.unique_consecutive(groups[order], return_counts=True)[1]
+        for idx in order.to(U.device).split(counts.tolist()):  # one group at a time: O(B M^2)
+            Ug, Rg = Ub[:, idx], R[:, idx]
+            # lstsq, not solve: I - Ub_g^T Ub_g is singular when one group holds all the data
+            corr = torch.linalg.lstsq(eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg).solution
+            out[:, idx] = Rg + Ug @ corr
+        return out
+
+    def _refine_eq10(self, X, Un, ns_model, cmodel, row_kind, sub):
+        """``refine="eq10"``: eq. (10) minimised jointly over ``u_ns`` and a constant ``A``.
+
+        For a constant projector ``N`` (rank ``Q - S``) and ``u_ns = W^T beta``, eq. (10) is
+        ``sum_n ||N u_n - u_ns,n||^2`` (``N`` is an orthogonal projector and ``A`` its
+        complement), whose minimum over ``W`` is the least-squares fit of ``N u``; what is left,
+        ``tr(N U^T (I - H) U N)`` (``H`` the hat matrix of ``beta``), is smallest for ``N``
+        spanned by the ``Q - S`` eigenvectors of ``C = U^T (I - H) U`` with the smallest
+        eigenvalues — the rows of ``A`` are the other ``S``. A closed form: no eq. (6), no local
+        minima. The rank stays the one eq. (10) chose in step 3 (the joint minimum falls
+        with every row: all of ``u`` explained as task is eq. 10 = 0). Per problem, the RBF
+        width and placement (:meth:`_refine_candidates`) are the ones whose *leave-one-out*
+        residuals give the lowest sum of those ``Q - S`` eigenvalues (held-out eq. 10; whole
+        groups left out with ``groups``; on the model-selection subsample when ``N`` is
+        large). Why: with ``u_ns`` from eq. (6), the row follows eq. (6)'s weakly determined
+        rotation of the whole ``u_ns`` field (``results/sinusoidal_span.md``); the joint fit
+        does not. Returns the refitted ``u_ns`` at the points (normalised units) and which
+        problems were refitted; ``ns_model`` and ``cmodel`` are updated in place.
+        """
+        B, N, Q = Un.shape
+        rank = cmodel.active.sum(1)
+        constant = (row_kind == 0).all(1) if row_kind.shape[1] else torch.ones_like(rank, dtype=torch.bool)
+        todo = constant & (rank >= 1) & (rank < Q)
+        Uns = ns_model.basis(X) @ ns_model.weight.detach()
+        if not bool(todo.any()):
+            return Uns, todo
+        M = ns_model.basis.num_basis
+        Xs, Us = (X, Un) if sub is None else (X[:, sub], Un[:, sub])
+        groups = self.groups if sub is None or self.groups is None else self.groups[sub.cpu()]
+        k = (Q - rank)[:, None]  # null-space dimension per problem
+        low = torch.arange(Q, device=Un.device)[None] < k  # the k smallest eigenvalues
+        best, best_basis = Un.new_full((B,), math.inf), None
+        for cand in self._refine_candidates(Xs, M):
+            R = self._loo_residuals(cand(Xs), Us, groups)
+            ev = torch.linalg.eigvalsh(R.transpose(1, 2) @ R)
+            score = torch.nan_to_num((ev * low).sum(-1), nan=math.inf)
+            win = score < best
+            best = torch.where(win, score, best)
+            if best_basis is None:
+                best_basis = cand
+            else:
+                best_basis = RBFBasis(
+                    torch.where(win[:, None, None], cand.centres, best_basis.centres),
+                    torch.where(win, cand.width, best_basis.width),
+                )
+        # The chosen basis (placed on the selection points, as step 1's) fitted on all points.
+        beta = best_basis(X)
+        Ub, S, Vh = self._hat_basis(beta)
+        R = Un - Ub @ (Ub.transpose(1, 2) @ Un)
+        C = R.transpose(1, 2) @ R
+        vecs = torch.linalg.eigh(C)[1]  # ascending eigenvalues
+        Vn = vecs * low[:, None, :].to(Un.dtype)
+        Nproj = Vn @ Vn.transpose(1, 2)  # (B, Q, Q)
+        # u_ns: the least-squares fit of N u on beta, W = V S^-1 Ub^T (U N).
+        W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un @ Nproj)) / S[..., None])
+        t = todo[:, None, None]
+        basis = ns_model.basis
+        centres = torch.where(t, best_basis.centres, basis.centres)
+        ns_model.basis = RBFBasis(centres, torch.where(todo, best_basis.width, basis.width))
+        with torch.no_grad():
+            ns_model.weight.copy_(torch.where(t, W, ns_model.weight))
+            # rows: the eigenvectors of the S largest eigenvalues, largest first (constant
+            # angles: the normalised basis sums to one)
+            for s, Ws in enumerate(cmodel.weights):
+                theta = unit_to_angles(vecs[:, :, Q - 1 - s])[:, None, :].expand_as(Ws)
+                Ws.copy_(torch.where(t & (rank > s)[:, None, None], theta, Ws))
+        return torch.where(t, beta @ W, Uns), todo
+
     # ------------------------------------------------------------------ the pipeline
     def fit(
         self,
@@ -1174,4 +1301,9 @@ class Trainer:
             ridges = Un.new_full((B,), float(self.row_ridge))
         ridges = torch.where((row_kind == 1).any(1), ridges, torch.zeros_like(ridges))
         info = TrainInfo(eq10, ns_cost, M_ns, M_c, row_kind[:, :n_keep], log, choice, ridges)
+        if self.refine == "eq10":
+            refined = torch.zeros(B, dtype=torch.bool, device=U.device)
+            if ns_model is not None and Phi is None:
+                Uns, refined = self._refine_eq10(X, Un, ns_model, cmodel, row_kind[:, :n_keep], sub)
+            info.refined = refined
         return ns_model, cmodel, Uns * scale[:, None, None], info
