@@ -47,8 +47,12 @@ class Timer:
 
 
 def machine() -> str:
+    """The platform a results file was made on. The CPU's vector extension is named because
+    torch's kernels (and so the rounding) depend on it: chaotic fits (``fig5_sensitivity.md``)
+    can differ between an AVX2 and an AVX-512 machine at the same seed and thread count."""
     cpu = platform.processor() or platform.machine()
-    return f"{cpu}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
+    simd = torch.backends.cpu.get_cpu_capability()
+    return f"{cpu} {simd}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
 
 
 def write(name: str, text: str) -> Path:

@@ -26,6 +26,9 @@ PAPER = {  # Table I, x 1e-2: NNCE, NPPE, NPOE
 }
 
 
+REFINED = {"refine": "eq10"}
+
+
 def data(policy: str, trials: int, seed: int):
     train = toy.generate(policy, 150, trials=trials, seed=seed)
     return train, toy.generate(policy, 150, trials=trials, seed=seed + 1000, theta=train.theta)
@@ -40,13 +43,13 @@ def run(policy: str, trials: int, seed: int, **options):
     return errors, ok, t.seconds
 
 
-def run_paper_settings(trials: int):
+def run_paper_settings(trials: int, **options):
     """The three policies' trials as one batch of independent problems (one call): per
     policy, the errors ``{name: (trials,)}`` and the correct-rank share; and the seconds."""
     sets = [data(p, trials, toy.POLICIES.index(p)) for p in toy.POLICIES]
     cat = lambda k, which: torch.cat([getattr(s[which], k) for s in sets])  # noqa: E731
     with Timer() as t:
-        model = tc.learn_constraints(cat("X", 0), cat("U", 0))
+        model = tc.learn_constraints(cat("X", 0), cat("U", 0), **options)
     test = SimpleNamespace(**{k: cat(k, 1) for k in ("X", "U", "u_ns", "u_ts", "N", "pi")})
     errors, ranks = evaluate(model, test), model.ranks
     out = {}
@@ -63,23 +66,34 @@ def main(argv=None) -> None:
     warm_up()
     rows, all_ok, n_trials = [], [], 0
     configs = [(p, {}, "paper settings (M = 16)") for p in toy.POLICIES]
+    configs += [(p, REFINED, "M = 16, refine = eq10") for p in toy.POLICIES]
     configs += [
         ("sinusoidal", {"ns_basis": 36}, "ns_basis = 36"),
         ("sinusoidal", {"ns_basis": "auto"}, "ns_basis = auto"),
         ("limit_cycle", {"objective": "eq10"}, "rows by eq. (10)"),
         ("limit_cycle", {"solver": "lbfgs"}, "solver = LBFGS"),
         ("sinusoidal", {"ns_basis": 49}, "ns_basis = 49"),
+        ("sinusoidal", {"ns_basis": 25, **REFINED}, "ns_basis = 25, refine = eq10"),
+        ("sinusoidal", {"ns_basis": 49, **REFINED}, "ns_basis = 49, refine = eq10"),
     ]
+    # the refined larger bases on the data of the "ns_basis = 49" row (a paired comparison)
+    seeds = {len(configs) - 2: 70, len(configs) - 1: 70}
     paper_runs, total = run_paper_settings(args.trials)
+    refined_runs, total_refined = run_paper_settings(args.trials, **REFINED)
+    refined_ok = []
     for i, (policy, options, label) in enumerate(configs):
         # LBFGS solves one problem at a time (see the README): 10 trials keep this script short.
-        trials = args.trials if i < 3 else min(args.trials, 10 if options.get("solver") == "lbfgs" else 50)
+        trials = args.trials if i < 6 else min(args.trials, 10 if options.get("solver") == "lbfgs" else 50)
         if i < 3:  # one call for the three policies: the seconds are shared out per trial
             (errors, ok), seconds = paper_runs[policy], total * trials / (3 * args.trials)
             all_ok.append(ok)
             n_trials += trials
+        elif i < 6:
+            (errors, ok), seconds = refined_runs[policy], total_refined * trials / (3 * args.trials)
+            refined_ok.append(ok)
         else:
-            errors, ok, seconds = run(policy, trials, seed=10 * i, **options)
+            # seeds of the variants as before the refine rows were added (i - 3)
+            errors, ok, seconds = run(policy, trials, seed=seeds.get(i, 10 * (i - 3)), **options)
         paper = PAPER[policy] if i < 3 else ("", "", "")
         print(f"{policy:12s} {label:24s} NPPE {fmt(errors['NPPE'])}  rank ok {ok:.0%}  {seconds:.2f} s")
         rows.append(
@@ -115,6 +129,13 @@ The three paper-setting rows ({n_trials} trials) took **{total:.2f} s** in all (
 of {n_trials} independent problems: the errors of one call per policy, to every digit printed
 here), correct rank in **{sum(all_ok) / len(all_ok):.1%}** of them.
 "ms / trial" is the wall time of the batched call divided by the number of trials.
+
+"refine = eq10" (`refine="eq10"`, also one call for the {n_trials} trials: **{total_refined:.2f} s**,
+correct rank in {sum(refined_ok) / len(refined_ok):.1%}): the same steps 1–3, then every problem
+whose constraint came out constant is refitted by eq. (10) minimised *jointly* over ũ_ns (still
+16 RBFs, 4 × 4; width and edge-to-edge or cell-midpoint grid chosen by leave-one-out eq. 10) and
+the constant Ã, in closed form, at the rank step 3 chose. Not Algorithm 2 as written (ũ_ns of
+eq. 6 first, rows after), but the same model and the paper's own combined objective (§III-B).
 
 ## A state-dependent constraint, same code
 
