@@ -266,6 +266,10 @@ def main(argv=None) -> None:
         tc.learn_constraints(X1, U1, device=dev)
         _sync(dev)
     print(f"Table I, 150 trials in one call: {t_one.seconds:.2f} s")
+    with Timer() as t_refined:  # the same with the joint refit of constant constraints
+        tc.learn_constraints(X1, U1, device=dev, refine="eq10")
+        _sync(dev)
+    print(f"Table I, 150 trials in one call, refine='eq10': {t_refined.seconds:.2f} s")
     t_whole = None
     if dev is None and torch.get_num_threads() > 1:  # the same without splitting the batch
         with Timer() as t_whole:
@@ -291,6 +295,10 @@ def main(argv=None) -> None:
         lines.append(f"| Table I, {policy}: 50 trials in one batched call | {table1[policy]:.2f} s |")
     lines.append(f"| **Table I, all 150 trials** (three calls) | **{total:.2f} s** |")
     lines.append(f"| **Table I, all 150 trials in one batched call** | **{t_one.seconds:.2f} s** |")
+    lines.append(
+        '| **the same with `refine="eq10"`** (joint closed-form refit of constant constraints) '
+        f"| **{t_refined.seconds:.2f} s** |"
+    )
     if t_whole is not None:
         lines.append(
             f"| the same, `workers=1` (one solve on {torch.get_num_threads()} torch threads, "
