@@ -62,6 +62,8 @@ def main(argv=None) -> None:
         ("16, width auto (default)", {}),
         *[(f"16, width {w}", {"ns_width": w}) for w in (0.3, 0.35, 0.4, 0.5)],
         *[(f"{m}, width auto", {"ns_basis": m}) for m in (25, 36, 49)],
+        ("16, refine = eq10", {"refine": "eq10"}),
+        ("25, refine = eq10", {"ns_basis": 25, "refine": "eq10"}),
     ]:
         with Timer() as t:
             model = tc.learn_constraints(train.X, train.U, **kw)
@@ -105,15 +107,16 @@ def main(argv=None) -> None:
     # The closed form is no general replacement: it ignores eq. (6), which is near exact on
     # the smoother policies.
     other_rows = []
-    for policy in ("linear", "limit_cycle"):
+    for policy in toy.POLICIES:
         tr = toy.generate(policy, 150, trials=50, seed=toy.POLICIES.index(policy))
         te = toy.generate(policy, 150, trials=50, seed=1000 + toy.POLICIES.index(policy), theta=tr.theta)
         lib = evaluate(tc.learn_constraints(tr.X, tr.U), te)["NPPE"] * 100
+        ref = evaluate(tc.learn_constraints(tr.X, tr.U, refine="eq10"), te)["NPPE"] * 100
         cells = []
         for w in (0.35, 1.0):
             Nj = joint_eq10_projection(tr.X, tr.U, 16, w)
             cells.append(g((tc.nppe(te.N, Nj[:, None].expand_as(te.N), te.pi, te.U) * 100).median()))
-        other_rows.append(f"| {policy} | {g(lib.median())} | {' | '.join(cells)} |")
+        other_rows.append(f"| {policy} | {g(lib.median())} | {' | '.join(cells)} | {g(ref.median())} |")
     text = f"""# Sinusoidal policy at M = 16: where the error comes from
 
 Table I's sinusoidal trials (50 × 150 training points, 150 test points, seed of `table1.py`);
@@ -165,11 +168,18 @@ and, at 16 RBFs, the rank:
 
 So the default stays the edge-to-edge grid; `centres="cells"` is an option.
 
-It is no replacement for the library's method: on the other two policies of Table I (same
-seeds) eq. (6) is near exact and the closed form, which ignores it, is far worse (medians):
+## The closed form as a refit (`refine="eq10"`)
 
-| policy | library (defaults) | closed form, 16 RBFs, width 0.35 | width 1.0 |
-|---|---|---|---|
+At one fixed width the closed form is no replacement for the library's method: on the two
+smoother policies eq. (6) is near exact and the fixed-width closed form is far worse. Chosen per
+problem — width among 14 factors from 0.3 to 8, edge-to-edge or cell-midpoint grid, by
+*leave-one-out* eq. (10) — and run after steps 1–3 on the constant constraints they find, at
+their rank (`refine="eq10"`; the library rows "refine = eq10" above), it is better on all
+three policies (NPPE medians, same seeds; wide widths make the normalised basis nearly
+polynomial, which the linear and limit-cycle fields want):
+
+| policy | library (defaults) | closed form, 16 RBFs, width 0.35 | width 1.0 | library, refine = eq10 |
+|---|---|---|---|---|
 {chr(10).join(other_rows)}
 """
     write("sinusoidal_span.md", text)
