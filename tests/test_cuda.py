@@ -58,3 +58,16 @@ def test_algorithm1_and_large_n_path_on_cuda():
     )
     assert m.rank == 2
     assert float(tc.nppe(d.N, m.projection(d.X), d.pi, d.U)) < 1e-2
+
+
+def test_refine_on_cuda_matches_cpu(data):
+    """The joint refit (QR, SVD, eigh, leave-one-group-out) on the device."""
+    tr, te = data
+    groups = torch.arange(150) // 10
+    for kw in ({}, {"groups": groups}):
+        cpu = tc.learn_constraints(tr.X, tr.U, refine="eq10", **kw)
+        gpu = tc.learn_constraints(tr.X, tr.U, refine="eq10", device="cuda", **kw)
+        assert torch.equal(gpu.train_info.refined.cpu(), cpu.train_info.refined)
+        e_cpu = tc.nppe(te.N, cpu.projection(te.X), te.pi, te.U)
+        e_gpu = tc.nppe(te.N, gpu.projection(te.X).cpu(), te.pi, te.U)
+        torch.testing.assert_close(e_gpu, e_cpu, rtol=1e-2, atol=1e-12)
