@@ -26,6 +26,21 @@ def events(run_dir: str) -> EventAccumulator:
     return ea
 
 
+def test_refit_is_logged(data, tmp_path):
+    train, _ = data
+    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="refit", refine="eq10")
+    ea = events(model.run_dir)
+    assert ea.Scalars("refine/refitted")[0].value == int(model.train_info.refined[0]) == 1
+    plain = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="plain")
+    assert "refine/refitted" not in events(plain.run_dir).Tags()["scalars"]
+    two = toy.generate("limit_cycle", 150, trials=2, seed=4)
+    models = tc.learn_constraints(two.X, two.U, log_dir=tmp_path, run_name="two", refine="eq10")
+    ea = events(models.run_dir)
+    for b in range(2):
+        assert ea.Scalars(f"problem{b}/refine/refitted")[0].value == int(models.train_info.refined[b])
+    assert ea.Scalars("mean/refine/refitted")[0].value == float(models.train_info.refined.double().mean())
+
+
 def test_logged_tags_and_eq10_match_the_trainer(data, tmp_path):
     train, _ = data
     model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="toy")

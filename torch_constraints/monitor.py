@@ -10,6 +10,8 @@ batched call, the first :data:`LOG_PROBLEMS` problems get a ``problem{b}/`` pref
   rbf); ``.../refine_eq10/...`` the refit of the last kept row by eq. (10);
 * ``rank/eq10`` — eq. (10) (normalised units) after ``s`` rows at step ``s``;
   ``rank/chosen`` the kept rank and ``rank/eq10_chosen`` eq. (10) there;
+* ``refine/refitted`` — 1 where ``refine="eq10"`` refitted the problem, else 0 (only with
+  ``refine="eq10"``; ``mean/refine/refitted`` the share over a batch);
 * hparams (the configuration; metrics ``hparam/rank``, ``hparam/eq10``);
 * figures: ``figures/rank_curve`` and, for 2-D states and actions, ``figures/field`` (the
   learnt ũ_ns field and constraint direction over the observations);
@@ -70,6 +72,11 @@ def log_training(writer, info, model, X: torch.Tensor, U: torch.Tensor) -> None:
         writer.add_scalar(f"{pre}rank/eq10_chosen", float(info.eq10[b, ranks[b]]), 0)
     if B > 1:
         writer.add_scalar("mean/rank/chosen", float(ranks.double().mean()), 0)
+    if info.refined is not None:
+        for b, pre in enumerate(prefixes):
+            writer.add_scalar(f"{pre}refine/refitted", int(info.refined[b]), 0)
+        if B > 1:
+            writer.add_scalar("mean/refine/refitted", float(info.refined.double().mean()), 0)
     chosen = info.eq10.gather(1, ranks[:, None].to(info.eq10.device))[:, 0]
     hp = {k: v if isinstance(v, (int, float, str, bool)) else str(v) for k, v in model.config.items()}
     hp["algorithm"] = model.algorithm
