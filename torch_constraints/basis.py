@@ -33,6 +33,12 @@ def length_unit(length: Tensor) -> Tensor:
     return torch.where(ok, torch.exp2(torch.where(ok, e, torch.zeros_like(e))), torch.ones_like(length))
 
 
+def normalised_gaussians(d2: Tensor, width: Tensor, unit: Tensor) -> Tensor:
+    """``beta (B, N, M)`` from squared distances ``d2`` measured in ``unit (B, 1, 1)`` and widths
+    ``(B,)``: a softmax, so no underflow far from every centre."""
+    return torch.softmax(-d2 / (2 * (width[:, None, None] / unit) ** 2), dim=-1)
+
+
 def grid_centres(X: Tensor, M: int, cells: bool = False) -> Tensor:
     """Centres on a regular grid over the data's bounding box.
 
@@ -190,8 +196,7 @@ class RBFBasis(nn.Module):
             return X.new_ones(*X.shape[:-1], 1)
         unit = length_unit(self.width)[:, None, None]
         d2 = torch.cdist(X / unit, self.centres / unit).square()  # (B, N, M)
-        # Softmax = normalised Gaussians, without underflow far from every centre.
-        beta = torch.softmax(-d2 / (2 * (self.width[:, None, None] / unit) ** 2), dim=-1)
+        beta = normalised_gaussians(d2, self.width, unit)
         bad = ~torch.isfinite(beta).all(-1)
         if bool(bad.any()):  # so far away that d2 overflowed for every centre
             b, n = bad.nonzero(as_tuple=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from .basis import RBFBasis, length_unit
+from .basis import RBFBasis, length_unit, normalised_gaussians
 from .models import ConstraintModel, NullSpaceComponent, NullSpaceResidual, RowResidual, append_row
 from .solvers import BasisLeastSquares, one_chunk, solve
 from .spherical import angles_to_unit, unit_to_angles
@@ -1041,7 +1041,7 @@ class Trainer:
             d2 = torch.cdist(X / unit, base.centres / unit).square()
             for w in REFINE_WIDTHS:
                 cand = RBFBasis(base.centres, base.width * w)
-                beta = torch.softmax(-d2 / (2 * (cand.width[:, None, None] / unit) ** 2), dim=-1)
+                beta = normalised_gaussians(d2, cand.width, unit)
                 yield cand, beta if bool(torch.isfinite(beta).all()) else cand(X)
 
     @staticmethod
@@ -1049,8 +1049,8 @@ class Trainer:
         """Orthonormal columns ``Ub (B, N, M)`` of ``beta`` (directions below ``1e-10`` of the
         largest singular value, ``1.2e-5`` in float32, dropped as zero columns) and the SVD
         factors ``S, Vh`` for the least-squares weights. The SVD is that of ``R`` in
-        ``beta = Q R`` (Householder: as accurate as an SVD of ``beta``, at a third of the time
-        for these tall matrices)."""
+        ``beta = Q R`` (Householder: as accurate as an SVD of ``beta``, and faster for these
+        tall matrices)."""
         Qf, Rf = torch.linalg.qr(beta)
         Ur, S, Vh = torch.linalg.svd(Rf)
         keep = S > max(1e-10, 100 * torch.finfo(beta.dtype).eps) * S[:, :1]
@@ -1080,7 +1080,7 @@ class Trainer:
             out[:, idx] = Rg + Ug @ corr
         return out
 
-    def _refine_eq10(self, X, Un, ns_model, cmodel, row_kind, sub):
+    def _refine_eq10(self, X, Un, Uns, ns_model, cmodel, row_kind, sub):
         """``refine="eq10"``: eq. (10) minimised jointly over ``u_ns`` and a constant ``A``.
 
         For a constant projector ``N`` (rank ``Q - S``) and ``u_ns = W^T beta``, eq. (10) is
@@ -1096,14 +1096,13 @@ class Trainer:
         groups left out with ``groups``; on the model-selection subsample when ``N`` is
         large). Why: with ``u_ns`` from eq. (6), the row follows eq. (6)'s weakly determined
         rotation of the whole ``u_ns`` field (``results/sinusoidal_span.md``); the joint fit
-        does not. Returns the refitted ``u_ns`` at the points (normalised units) and which
-        problems were refitted; ``ns_model`` and ``cmodel`` are updated in place.
+        does not. ``Uns``: step 1's ``u_ns`` at the points. Returns the refitted ``u_ns``
+        there (normalised units) and which problems were refitted; ``ns_model`` and ``cmodel``
+        are updated in place.
         """
         B, N, Q = Un.shape
         rank = cmodel.active.sum(1)
-        constant = (row_kind == 0).all(1) if row_kind.shape[1] else torch.ones_like(rank, dtype=torch.bool)
-        todo = constant & (rank >= 1) & (rank < Q)
-        Uns = ns_model.basis(X) @ ns_model.weight.detach()
+        todo = (row_kind == 0).all(1) & (rank >= 1) & (rank < Q)  # all() of no rows is True
         if not bool(todo.any()):
             return Uns, todo
         M = ns_model.basis.num_basis
@@ -1111,20 +1110,17 @@ class Trainer:
         groups = self.groups if sub is None or self.groups is None else self.groups[sub.cpu()]
         k = (Q - rank)[:, None]  # null-space dimension per problem
         low = torch.arange(Q, device=Un.device)[None] < k  # the k smallest eigenvalues
-        best, best_basis = Un.new_full((B,), math.inf), None
+        cands, scores = [], []
         for cand, beta_s in self._refine_candidates(Xs, M):
             R = self._loo_residuals(beta_s, Us, groups)
             ev = torch.linalg.eigvalsh(R.transpose(1, 2) @ R)
-            score = torch.nan_to_num((ev * low).sum(-1), nan=math.inf)
-            win = score < best
-            best = torch.where(win, score, best)
-            if best_basis is None:
-                best_basis = cand
-            else:
-                best_basis = RBFBasis(
-                    torch.where(win[:, None, None], cand.centres, best_basis.centres),
-                    torch.where(win, cand.width, best_basis.width),
-                )
+            cands.append(cand)
+            scores.append(torch.nan_to_num((ev * low).sum(-1), nan=math.inf))
+        pick = torch.stack(scores).argmin(0)  # per problem; ties: the first candidate
+        ar = torch.arange(B, device=Un.device)
+        best_basis = RBFBasis(
+            torch.stack([c.centres for c in cands])[pick, ar], torch.stack([c.width for c in cands])[pick, ar]
+        )
         # The chosen basis (placed on the selection points, as step 1's) fitted on all points.
         beta = best_basis(X)
         Ub, S, Vh = self._hat_basis(beta)
@@ -1317,6 +1313,6 @@ class Trainer:
         if self.refine == "eq10":
             refined = torch.zeros(B, dtype=torch.bool, device=U.device)
             if ns_model is not None and Phi is None:
-                Uns, refined = self._refine_eq10(X, Un, ns_model, cmodel, row_kind[:, :n_keep], sub)
+                Uns, refined = self._refine_eq10(X, Un, Uns, ns_model, cmodel, row_kind, sub)
             info.refined = refined
         return ns_model, cmodel, Uns * scale[:, None, None], info
