@@ -23,6 +23,7 @@ import torch
 from _common import Timer, evaluate, g, machine, parse_args, state_dependent_data, warm_up, write
 
 import torch_constraints as tc
+from torch_constraints._ops import linear_solve
 from torch_constraints.basis import RBFBasis
 from torch_constraints.systems import toy
 
@@ -35,7 +36,7 @@ def joint_eq10_projection(
     beta = RBFBasis.fit(X, M, centres, width_scale=width)(X)
     G = beta.transpose(1, 2) @ beta
     G = G + 1e-10 * G.diagonal(dim1=-2, dim2=-1).sum(-1)[:, None, None] * torch.eye(M, dtype=G.dtype)
-    resid = U - beta @ torch.linalg.solve(G, beta.transpose(1, 2) @ U)
+    resid = U - beta @ linear_solve(G, beta.transpose(1, 2) @ U)
     n = torch.linalg.eigh(resid.transpose(1, 2) @ resid)[1][..., 0]  # smoothest direction of u
     return n[:, :, None] * n[:, None, :]
 

@@ -12,7 +12,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
-from ._ops import mv, sum_last
+from ._ops import linear_solve, mv, sum_last
 from .basis import RBFBasis
 from .objectives import eq6_residual, row_space_projector
 from .spherical import angles_to_unit, complement_unit, last_row, unit_and_jacobian
@@ -190,7 +190,7 @@ class RowResidual:
         d = 1e-10 * tr  # the shift of row_space_projector
         d = torch.where(d > torch.finfo(A.dtype).tiny, d, torch.ones_like(tr))
         G = G + d[..., None, None] * torch.eye(G.shape[-1], dtype=A.dtype, device=A.device)
-        Ginv_A = torch.linalg.solve(G, A)  # (B, n, s, Q) = A^+T
+        Ginv_A = linear_solve(G, A)  # (B, n, s, Q) = A^+T
         P = A.transpose(-1, -2) @ Ginv_A
         Pns = mv(P, ns)
         Pts = mv(P, ts)

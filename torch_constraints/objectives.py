@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._ops import mv, sum_last
+from ._ops import linear_solve, mv, sum_last
 
 __all__ = [
     "eq6",
@@ -55,7 +55,7 @@ def row_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:
     d = rcond * tr
     delta = torch.where(d > torch.finfo(A.dtype).tiny, d, torch.ones_like(tr))
     G = G + delta[..., None, None] * eye
-    return A.transpose(-1, -2) @ torch.linalg.solve(G, A)
+    return A.transpose(-1, -2) @ linear_solve(G, A)
 
 
 def null_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:

@@ -22,6 +22,7 @@ import math
 import torch
 from torch import Tensor, nn
 
+from ._ops import linear_solve
 from .basis import RBFBasis
 
 __all__ = ["RBFPolicy", "MLPPolicy", "fit_policy", "POLICY_MODELS"]
@@ -105,7 +106,7 @@ def _fit_rbf(X, U_ns, Nproj, basis_size, centres, seed, ridge) -> RBFPolicy:
     # A~: relative to H itself the weights grew to 1e15 on a sinusoidal toy trial).
     lam = ridge * free.clamp_min(torch.finfo(H.dtype).tiny)
     H = H + lam[:, None, None] * torch.eye(M * Q, dtype=H.dtype, device=H.device)
-    W = torch.linalg.solve(H, g[..., None])[..., 0].view(B, M, Q)
+    W = linear_solve(H, g[..., None])[..., 0].view(B, M, Q)
     return RBFPolicy(basis, W)
 
 

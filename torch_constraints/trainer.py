@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from ._ops import linear_solve
 from .basis import RBFBasis, length_unit, normalised_gaussians
 from .models import ConstraintModel, NullSpaceComponent, NullSpaceResidual, RowResidual, append_row
 from .solvers import BasisLeastSquares, one_chunk, solve
@@ -463,7 +464,7 @@ class Trainer:
         rel = max(1e-10, 10 * torch.finfo(G.dtype).eps)
         reg = rel * G.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(torch.finfo(G.dtype).tiny)
         G = G + reg[:, None, None] * torch.eye(M, dtype=G.dtype, device=G.device)
-        Wt = torch.linalg.solve(G[:, None], bw.transpose(1, 2)[:, None] @ Tg)  # (B, 1+Q', M, Q)
+        Wt = linear_solve(G[:, None], bw.transpose(1, 2)[:, None] @ Tg)  # (B, 1+Q', M, Q)
         W_ls = Wt[:, 0]
         # One perturbation pattern for all problems: results do not depend on the batch.
         noise = torch.randn(R, M, Q, generator=gen, dtype=Un.dtype).to(Un.device).expand(B, R, M, Q).clone()
