@@ -8,6 +8,7 @@ Implements Lin, Ray & Howard, "Learning Task Constraints in Operational Space Fo
 from . import io, metrics, objectives
 from .api import FORMAT_VERSION, LearnedConstraints, learn_constraints, load
 from .basis import RBFBasis
+from .ensemble import ConstraintEnsemble, learn_ensemble
 from .evaluation import evaluate
 from .io import read_recording
 from .metrics import ncpe, nnce, npoe, nppe, nupe
@@ -15,6 +16,7 @@ from .spherical import angles_to_unit, unit_to_angles
 from .trainer import Trainer
 
 __all__ = [
+    "ConstraintEnsemble",
     "FORMAT_VERSION",
     "LearnedConstraints",
     "RBFBasis",
@@ -24,6 +26,7 @@ __all__ = [
     "io",
     "read_recording",
     "learn_constraints",
+    "learn_ensemble",
     "load",
     "metrics",
     "ncpe",

@@ -1,0 +1,122 @@
+"""Seed ensembles (torch_constraints.ensemble): the nearest projector to the members' mean."""
+
+import math
+
+import pytest
+import torch
+
+import torch_constraints as tc
+from torch_constraints import control
+from torch_constraints.ensemble import ConstraintEnsemble, learn_ensemble
+from torch_constraints.systems import toy
+
+
+def _linear(theta: float, seed: int = 0):
+    d = toy.generate("linear", 150, seed=seed, theta=torch.tensor([theta], dtype=torch.float64))
+    return d[0]
+
+
+@pytest.fixture(scope="module")
+def two_constant_models():
+    """Models of two constant constraints 0.3 rad apart (linear toy: learnt exactly)."""
+    return [tc.learn_constraints(_linear(t).X, _linear(t).U) for t in (0.9, 1.2)]
+
+
+def _null_dir(N):
+    return torch.linalg.eigh(N).eigenvectors[..., -1]
+
+
+def test_ensemble_of_one_model_is_the_model(two_constant_models):
+    m = two_constant_models[0]
+    X = 2 * torch.rand(20, 2, dtype=torch.float64) - 1
+    ens = ConstraintEnsemble([m, m, m])
+    assert ens.rank == m.rank == 1 and len(ens.used) == 3
+    torch.testing.assert_close(ens.projection(X), m.projection(X), rtol=0, atol=1e-12)
+    assert ens.spread(X).abs().max() < 1e-7
+    torch.testing.assert_close(ens.null_space_component(X), m.null_space_component(X))
+
+
+def test_ensemble_null_direction_is_the_bisector(two_constant_models):
+    # mean of n1 n1^T and n2 n2^T has leading eigenvector (n1 + n2) / |n1 + n2| (n1 . n2 > 0)
+    X = 2 * torch.rand(10, 2, dtype=torch.float64) - 1
+    n1, n2 = (_null_dir(m.projection(X)) for m in two_constant_models)
+    n2 = n2 * torch.sign((n1 * n2).sum(-1, keepdim=True))
+    angle = torch.arccos((n1 * n2).sum(-1).clamp(max=1))
+    torch.testing.assert_close(angle, torch.full_like(angle, 0.3), rtol=0, atol=1e-6)
+    ens = ConstraintEnsemble(two_constant_models)
+    bis = (n1 + n2) / (n1 + n2).norm(dim=-1, keepdim=True)
+    torch.testing.assert_close(ens.projection(X), bis[:, :, None] * bis[:, None, :], rtol=0, atol=1e-12)
+    # each member is 0.15 rad from the ensemble: spread = |N_k - N|_F / sqrt 2 = sin(0.15)
+    torch.testing.assert_close(ens.spread(X), torch.full((10,), math.sin(0.15), dtype=torch.float64))
+
+
+def test_ensemble_projection_and_rows_are_consistent():
+    d = toy.generate("limit_cycle", 150, seed=3, constraint="state_dependent")[0]
+    ens = learn_ensemble(d.X, d.U, members=3, ns_basis=16, constraint_basis=16)
+    assert [m.train_info is not None for m in ens.members] == [True] * 3
+    X = 2 * torch.rand(50, 2, dtype=torch.float64) - 1
+    N = ens.projection(X)
+    torch.testing.assert_close(N, N.transpose(-1, -2), rtol=0, atol=1e-12)
+    torch.testing.assert_close(N @ N, N, rtol=0, atol=1e-12)
+    tr = N.diagonal(dim1=-2, dim2=-1).sum(-1)
+    torch.testing.assert_close(tr, torch.full_like(tr, 2.0 - ens.rank))
+    A = ens.constraint(X)
+    assert A.shape == (50, ens.rank, 2)
+    torch.testing.assert_close(A @ A.transpose(-1, -2), torch.eye(ens.rank, dtype=A.dtype).expand(50, -1, -1))
+    torch.testing.assert_close(torch.eye(2, dtype=A.dtype) - A.transpose(-1, -2) @ A, N, rtol=0, atol=1e-12)
+    # the replay helpers take it as a model (form b)
+    fn = control.as_projection_fn(ens)
+    torch.testing.assert_close(fn(X), N)
+
+
+def test_ensemble_recovers_a_known_constraint():
+    train = _linear(0.7, seed=5)
+    test = toy.generate("linear", 150, seed=6, theta=torch.tensor([0.7], dtype=torch.float64))[0]
+    ens = learn_ensemble(train.X, train.U, seeds=[3, 4])
+    assert ens.rank == 1
+    assert tc.nppe(test.N, ens.projection(test.X), test.pi, test.U) < 1e-10
+
+
+def test_ensemble_averages_the_majority_rank(two_constant_models):
+    d = _linear(0.9)
+    zero = tc.learn_constraints(d.X, d.U, max_rank=0)
+    assert zero.rank == 0
+    X = d.X[:5]
+    ens = ConstraintEnsemble([*two_constant_models, zero])
+    assert ens.rank == 1 and len(ens.used) == 2
+    torch.testing.assert_close(ens.projection(X), ConstraintEnsemble(two_constant_models).projection(X))
+    tie = ConstraintEnsemble([two_constant_models[0], zero])  # one each: the lower rank
+    assert tie.rank == 0
+    torch.testing.assert_close(tie.projection(X), torch.eye(2, dtype=X.dtype).expand(5, -1, -1))
+    assert tie.constraint(X).shape == (5, 0, 2)
+    assert "member_ranks=[1, 0]" in repr(tie)
+
+
+def test_ensemble_bad_input(two_constant_models):
+    with pytest.raises(ValueError, match="at least one member"):
+        ConstraintEnsemble([])
+    with pytest.raises(TypeError, match="not a LearnedConstraints"):
+        ConstraintEnsemble([two_constant_models[0], "model"])
+    batch = toy.generate("linear", 60, trials=2, seed=1)
+    batched = tc.learn_constraints(batch.X, batch.U)
+    with pytest.raises(ValueError, match="batched"):
+        ConstraintEnsemble([batched])
+    d3 = torch.rand(60, 3, dtype=torch.float64)
+    other = tc.learn_constraints(d3, torch.rand(60, 2, dtype=torch.float64), max_rank=0)
+    with pytest.raises(ValueError, match="state columns"):
+        ConstraintEnsemble([two_constant_models[0], other])
+    d = _linear(0.9)
+    with pytest.raises(TypeError, match="seeds="):
+        learn_ensemble(d.X, d.U, seed=1)
+    with pytest.raises(ValueError, match="members"):
+        learn_ensemble(d.X, d.U, members=0)
+    with pytest.raises(ValueError, match="one problem"):
+        learn_ensemble(batch.X, batch.U, members=2)
+
+
+def test_ensemble_docstring_example():
+    import doctest
+
+    import torch_constraints.ensemble as mod
+
+    assert doctest.testmod(mod, raise_on_error=False).failed == 0

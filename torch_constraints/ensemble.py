@@ -1,0 +1,159 @@
+"""Seed ensembles of learnt constraints: one data set, several fits, one projection.
+
+Algorithm 2's state-dependent rows are fitted by non-convex solves (eq. 8 from restarts) with
+a random validation split and k-means centres, and away from the training states the fit
+that one seed gives can turn anywhere: on the planar arm (Fig. 5) six seeds' models replay
+the unseen target r' to within 0.011-0.57 of the true-constraint rollout. Their errors are
+far less correlated than their agreement on the data, so averaging them (bagging over seeds)
+keeps what they share. The average is taken over eq. (3)'s projections, the quantity the
+rows parametrise up to rotations within the row space (which differ from fit to fit).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .api import LearnedConstraints, learn_constraints
+
+__all__ = ["ConstraintEnsemble", "learn_ensemble"]
+
+
+class ConstraintEnsemble:
+    """``K`` single-problem models of one data set combined through their projections.
+
+    Each member ``k`` gives ``N_k(x) = I - A_k^+ A_k`` (eq. 3). The ensemble's ``N(x)`` is the
+    orthogonal projector of rank ``Q - S`` nearest (Frobenius norm) to their mean: the span of
+    the ``Q - S`` leading eigenvectors of ``mean_k N_k(x)``, ``S`` the rank most members have
+    (ties: the lower). Members of another rank are not averaged (``used``): a wrong rank is
+    a different model, not noise around the right one.
+
+    It has the predictions :mod:`torch_constraints.control` needs (``projection``,
+    ``constraint``, ``null_space_component``), so ``control.projected_policy(ensemble, ...)``
+    replays through it (form b).
+
+    Args:
+        members: single-problem :class:`~torch_constraints.LearnedConstraints`, learnt on the
+            same states (same state dimension, dtype and device).
+    """
+
+    batched = False
+
+    def __init__(self, members: Iterable[LearnedConstraints]):
+        members = tuple(members)
+        if not members:
+            raise ValueError("ConstraintEnsemble needs at least one member")
+        for i, m in enumerate(members):
+            if not isinstance(m, LearnedConstraints):
+                raise TypeError(f"member {i} is a {type(m).__name__}, not a LearnedConstraints")
+            if m.batched:
+                raise ValueError(f"member {i} is a batched model: pass single problems, model[b]")
+        first = members[0]
+        P = first._cm.basis.centres.shape[-1]
+        for i, m in enumerate(members[1:], 1):
+            if m._cm.basis.centres.shape[-1] != P:
+                raise ValueError(
+                    f"member {i} takes {m._cm.basis.centres.shape[-1]} state columns, member 0 {P}"
+                )
+            if (m.dtype, m.device) != (first.dtype, first.device):
+                raise ValueError(
+                    f"member {i} is {m.dtype} on {m.device}, member 0 {first.dtype} on {first.device}"
+                )
+        counts = Counter(m.rank for m in members)
+        top = max(counts.values())
+        self.rank: int = min(r for r, c in counts.items() if c == top)
+        self.members = members
+        #: the members of rank :attr:`rank`, the ones averaged
+        self.used = tuple(m for m in members if m.rank == self.rank)
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+    def __repr__(self) -> str:
+        ranks = [m.rank for m in self.members]
+        return f"ConstraintEnsemble(members={len(self)}, rank={self.rank}, member_ranks={ranks})"
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.members[0].dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.members[0].device
+
+    @torch.no_grad()
+    def mean_projection(self, X: Any) -> Tensor:
+        """``mean_k N_k(x)`` over :attr:`used`, ``(N, Q, Q)``: symmetric, eigenvalues in
+        ``[0, 1]``, in general not a projector."""
+        return torch.stack([m.projection(X) for m in self.used]).mean(0)
+
+    def _eig(self, X: Any) -> tuple[Tensor, Tensor]:
+        """Eigenvalues (ascending) and eigenvectors of the mean projection."""
+        vals, vecs = torch.linalg.eigh(self.mean_projection(X))
+        return vals, vecs
+
+    @torch.no_grad()
+    def projection(self, X: Any) -> Tensor:
+        """Eq. (3) of the ensemble: the rank-``Q - S`` projector nearest the mean, ``(N, Q, Q)``."""
+        _, vecs = self._eig(X)
+        V = vecs[..., self.rank :]  # the Q - S leading eigenvectors
+        return V @ V.transpose(-1, -2)
+
+    @torch.no_grad()
+    def constraint(self, X: Any) -> Tensor:
+        """Orthonormal rows ``(N, S, Q)`` of the ensemble's row space (``I - N = A^T A``): the
+        ``S`` trailing eigenvectors of the mean projection. For Algorithm 1 members these are
+        not ``Lam Phi`` itself but span the same space (the projection is the same)."""
+        _, vecs = self._eig(X)
+        return vecs[..., : self.rank].transpose(-1, -2)
+
+    @torch.no_grad()
+    def null_space_component(self, X: Any) -> Tensor:
+        """``mean_k u~_ns,k(x)`` over :attr:`used` (step 1, eq. 6), ``(N, Q)``."""
+        return torch.stack([m.null_space_component(X) for m in self.used]).mean(0)
+
+    @torch.no_grad()
+    def spread(self, X: Any) -> Tensor:
+        """The members' disagreement ``(N,)``: ``mean_k ||N_k(x) - N(x)||_F / sqrt(2)``, the
+        ensemble's ``N`` as in :meth:`projection` (for one-dimensional null spaces about the
+        sine of the angle between a member's and the ensemble's null direction)."""
+        N = self.projection(X)
+        d = torch.stack([(m.projection(X) - N).square().sum((-1, -2)).sqrt() for m in self.used])
+        return d.mean(0) / 2**0.5
+
+
+def learn_ensemble(
+    X: Any, U: Any, members: int = 6, *, seeds: Sequence[int] | None = None, **options: Any
+) -> ConstraintEnsemble:
+    """:func:`~torch_constraints.learn_constraints` once per seed, as a :class:`ConstraintEnsemble`.
+
+    Args:
+        X, U: one problem's states ``(N, P)`` and actions ``(N, Q)``.
+        members: number of members (seeds ``0 .. members - 1``) unless ``seeds`` is given.
+        seeds: the members' seeds (k-means centres, restarts, validation split).
+        **options: passed to every :func:`~torch_constraints.learn_constraints` call (not
+            ``seed``).
+
+    Example:
+        >>> from torch_constraints.systems import toy
+        >>> d = toy.generate("linear", 150, seed=1)[0]
+        >>> ens = learn_ensemble(d.X, d.U, members=2)
+        >>> ens.rank, ens.projection(d.X[:3]).shape
+        (1, torch.Size([3, 2, 2]))
+    """
+    if "seed" in options:
+        raise TypeError("learn_ensemble sets each member's seed: pass seeds=[...] instead of seed=")
+    if seeds is None:
+        if isinstance(members, bool) or not isinstance(members, int) or members < 1:
+            raise ValueError(f"members must be an int >= 1, got {members!r}")
+        seeds = range(members)
+    seeds = list(seeds)
+    if not seeds:
+        raise ValueError("seeds is empty")
+    if torch.as_tensor(X).ndim != 2:
+        raise ValueError("learn_ensemble takes one problem: X (N, P)")
+    return ConstraintEnsemble(learn_constraints(X, U, seed=s, **options) for s in seeds)
