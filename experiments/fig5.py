@@ -5,7 +5,9 @@ For each task space (x,z), (x,psi), (z,psi) one training set (50 trajectories x 
 seed 0) is generated and two models are learnt from it: "learn a" (Algorithm 2, RBF rows)
 and "learn lambda" (Algorithm 1, a selection of the rows of the task Jacobian). Rollouts
 under the learnt constraints use :mod:`torch_constraints.control` — form (b) for Algorithm 2
-models, form (a) for Algorithm 1 — and are compared with the true ``A^+ b' + N pi``.
+models, form (a) for Algorithm 1 — and are compared with the true ``A^+ b' + N pi``. "learn a"
+is also replayed as a seed ensemble (:class:`torch_constraints.ConstraintEnsemble` of six
+seeds, blue in the figure): single Algorithm 2 fits scatter widely off the training states.
 
 Writes ``experiments/results/fig5.png`` and ``experiments/results/fig5.md``.
 
@@ -28,6 +30,7 @@ from _common import RESULTS, Timer, evaluate, g, machine, parse_args, warm_up, w
 
 import torch_constraints as tc  # noqa: E402
 from torch_constraints import control  # noqa: E402
+from torch_constraints.ensemble import ConstraintEnsemble  # noqa: E402
 from torch_constraints.kinematics import KinematicChain  # noqa: E402
 from torch_constraints.systems.planar_arm import DEFAULT_URDF, SELECTIONS, PlanarArm, selection_rows  # noqa: E402
 
@@ -49,6 +52,8 @@ NEW_TARGET = {
 PAPER_TRAIN_TARGET = {"xz": (1.0, 0.0, NAN)}
 LABEL = {"xz": "(x, z)", "xpsi": "(x, ψ)", "zpsi": "(z, ψ)"}
 METHODS = ("learn a", "learn λ")
+ENSEMBLE = 6  # seeds of the "learn a" ensemble (torch_constraints.ConstraintEnsemble)
+ENS = f"learn a, {ENSEMBLE} seeds"
 
 
 def task_index(selection: str) -> list[int]:
@@ -65,15 +70,21 @@ def rollout_targets(selection: str, train) -> torch.Tensor:
     return torch.stack([t_train, torch.tensor(NEW_TARGET[selection], dtype=torch.float64)])
 
 
-def learn(arm: PlanarArm, selection: str, method: str, train, cache: Path | None, quick: bool = False):
+def learn(
+    arm: PlanarArm, selection: str, method: str, train, cache: Path | None, quick: bool = False, seed: int = 0
+):
     """(model, seconds, loaded) — Algorithm 2 (``learn a``) or 1 (``learn λ``), paper settings
-    (``quick``: 16/8 RBFs, a smoke test of the script only)."""
+    (``quick``: 16/8 RBFs, a smoke test of the script only); ``seed`` of learn_constraints."""
 
     def phi(X):  # candidate rows: the task Jacobian, rows x, z, psi
         return arm.task(X)[1]
 
     feats = phi if method == "learn λ" else None
-    path = None if cache is None else cache / f"fig5_{selection}_{'lambda' if feats else 'a'}.pt"
+    path = (
+        None
+        if cache is None
+        else cache / f"fig5_{selection}_{'lambda' if feats else 'a'}{f'_seed{seed}' if seed else ''}.pt"
+    )
     if path is not None and path.is_file():  # the learning time of the run that saved it
         meta = path.with_suffix(".json")
         secs = json.loads(meta.read_text())["seconds"] if meta.is_file() else float("nan")
@@ -83,7 +94,13 @@ def learn(arm: PlanarArm, selection: str, method: str, train, cache: Path | None
         if feats is None:
             m_ns, m_a = (16, 8) if quick else (100, 50)
             model = tc.learn_constraints(
-                train.X, train.U, ns_basis=m_ns, constraint_basis=m_a, centres="kmeans", groups=groups
+                train.X,
+                train.U,
+                ns_basis=m_ns,
+                constraint_basis=m_a,
+                centres="kmeans",
+                groups=groups,
+                seed=seed,
             )
         else:
             m_ns, m_l = (16, 8) if quick else (100, 16)
@@ -95,6 +112,7 @@ def learn(arm: PlanarArm, selection: str, method: str, train, cache: Path | None
                 constraint_basis=m_l,
                 centres="kmeans",
                 groups=groups,
+                seed=seed,
             )
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -110,6 +128,35 @@ def learnt_policy(arm: PlanarArm, model, method: str, target: torch.Tensor, null
         return control.selection_policy(model, arm.task, target, arm.gain, pi)
     # form (b): u = (I - N~) J^+ K (r' - r) + N~ pi
     return control.projected_policy(model, arm.task, target, arm.gain, pi)
+
+
+def replay(ctx: dict, method: str, form: str, policy, rows: list, checks: list):
+    """Roll ``policy`` out from the start states; append the table rows and checks of both
+    task policies; return the link points and the end-effector distances to the true rollout."""
+    arm = ctx["arm"]
+    traj = control.rollout(ctx["start"], policy, ctx["steps"], ctx["dt"])
+    pts = joint_points(ctx["chain"], traj)
+    r = arm.task(traj.reshape(-1, 3))[0].reshape(2, -1, 3)
+    d = distances(ctx["pts_true"][..., -1, :], pts[..., -1, :])
+    dq = (ctx["traj_true"][:, -1] - traj[:, -1]).norm(dim=-1)
+    sel, idx, tsel = ctx["sel"], ctx["idx"], ctx["tsel"]
+    for j, which in enumerate(("training r*", "new r′")):
+        goal_t = (ctx["r_true"][j, -1, idx] - tsel[j]).norm()
+        goal_l = (r[j, -1, idx] - tsel[j]).norm()
+        ok = "✓" if d["max"][j] <= CRITERION else "✗"
+        checks.append((sel, method, form, which, float(d["max"][j]), float(d["final"][j])))
+        rows.append(
+            f"| {LABEL[sel]} | {method} | ({form}) | {which} | {d['final'][j]:.4f} | "
+            f"{d['mean'][j]:.4f} | {d['max'][j]:.4f} {ok} | {goal_t:.2e} | {goal_l:.2e} | "
+            f"{dq[j]:.3f} |"
+        )
+        print(
+            f"  {method} form ({form}) {which}: EE distance final {d['final'][j]:.4f}, "
+            f"mean {d['mean'][j]:.4f}, max {d['max'][j]:.4f}; "
+            f"|r_sel - target| true {goal_t:.2e}, learnt {goal_l:.2e}",
+            flush=True,
+        )
+    return pts, d
 
 
 def true_policy(arm: PlanarArm, selection: str, target: torch.Tensor):
@@ -157,6 +204,7 @@ def main(argv=None) -> None:
     warm_up()
 
     rows, notes, learn_rows, checks, ranks, pi_rows, pi_checks = [], [], [], [], [], [], []
+    member_rows, spreads = [], []
     fig, axes = plt.subplots(3, 4, figsize=(16, 12))
     with Timer() as total:
         for i, sel in enumerate(SELECTIONS):
@@ -175,9 +223,14 @@ def main(argv=None) -> None:
                 f"{LABEL[sel]}: start q0 = {[round(math.degrees(v), 2) for v in q0.tolist()]}°; "
                 f"training target {fmt_target(train_target, idx)}, new target {fmt_target(targets[1], idx)}"
             )
-            for k, method in enumerate(METHODS):
+            ctx = dict(sel=sel, start=start, steps=args.steps, dt=arm.dt, chain=chain, pts_true=pts_true,
+                       traj_true=traj_true, r_true=r_true, idx=idx, tsel=tsel, arm=arm)  # fmt: skip
+            panels = {}
+            for method in METHODS:
                 print(f"[{sel}] {method}: learning (or loading from --cache) ...", flush=True)
                 model, secs, loaded = learn(arm, sel, method, train, args.cache, args.quick)
+                if method == "learn a":
+                    model_a = model
                 args.learn_seconds += secs
                 args.loaded = args.loaded or loaded
                 errs = evaluate(model, test)
@@ -217,39 +270,51 @@ def main(argv=None) -> None:
                         )
                     )
                 for form, pol in forms:
-                    traj = control.rollout(start, pol, args.steps, arm.dt)
-                    pts = joint_points(chain, traj)
-                    r = arm.task(traj.reshape(-1, 3))[0].reshape(2, -1, 3)
-                    d = distances(pts_true[..., -1, :], pts[..., -1, :])
-                    dq = (traj_true[:, -1] - traj[:, -1]).norm(dim=-1)
-                    for j, which in enumerate(("training r*", "new r′")):
-                        goal_t = (r_true[j, -1, idx] - tsel[j]).norm()
-                        goal_l = (r[j, -1, idx] - tsel[j]).norm()
-                        ok = "✓" if d["max"][j] <= CRITERION else "✗"
-                        checks.append((sel, method, form, which, float(d["max"][j])))
-                        rows.append(
-                            f"| {LABEL[sel]} | {method} | ({form}) | {which} | {d['final'][j]:.4f} | "
-                            f"{d['mean'][j]:.4f} | {d['max'][j]:.4f} {ok} | {goal_t:.2e} | {goal_l:.2e} | "
-                            f"{dq[j]:.3f} |"
-                        )
-                        print(
-                            f"  form ({form}) {which}: EE distance final {d['final'][j]:.4f}, "
-                            f"mean {d['mean'][j]:.4f}, max {d['max'][j]:.4f}; "
-                            f"|r_sel - target| true {goal_t:.2e}, learnt {goal_l:.2e}",
-                            flush=True,
-                        )
+                    pts, d = replay(ctx, method, form, pol, rows, checks)
                     if form == forms[0][0]:
-                        for j in range(2):
-                            ax = axes[i, 2 * k + j]
-                            plot_panel(ax, pts_true[j], pts[j], sel, targets[j])
-                            kind = "training policy b" if j == 0 else "new policy b′"
-                            ax.set_title(
-                                f"{LABEL[sel]}, {method} (form {form}), {kind}\n"
-                                f"EE distance final {d['final'][j]:.3f}, mean {d['mean'][j]:.3f}",
-                                fontsize=9,
-                            )
+                        panels[method] = (form, pts, d)
+            # "learn a" again as a seed ensemble: member 0 is the model above (seed 0)
+            members = [model_a] + [
+                learn(arm, sel, "learn a", train, args.cache, args.quick, seed=s)[0]
+                for s in range(1, ENSEMBLE)
+            ]
+            ens = ConstraintEnsemble(members)
+            errs = evaluate(ens, test)
+            learn_rows.append(
+                f"| {LABEL[sel]} | {ENS} | {ens.rank} | (the {ENSEMBLE} members') | "
+                f"{g(errs['NPPE'].mean() * 100)} | {g(errs['NPOE'].mean() * 100)} | "
+                f"{g(errs['NNCE'].mean() * 100)} |"
+            )
+            ranks.append((sel, ENS, ens.rank))
+            pol = control.projected_policy(ens, arm.task, targets, arm.gain, arm.null_space_policy)
+            pts_e, d_e = replay(ctx, ENS, "b", pol, rows, checks)
+            for s, m in enumerate(members):  # each member alone, for the spread of single fits
+                p_m = control.projected_policy(m, arm.task, targets, arm.gain, arm.null_space_policy)
+                tm = control.rollout(start, p_m, args.steps, arm.dt)
+                dm = distances(pts_true[..., -1, :], joint_points(chain, tm)[..., -1, :])
+                member_rows.append((sel, s, m.rank, dm))
+            spread = ens.spread(traj_true[1])
+            spreads.append((sel, float(spread.max()), float(spread[-1])))
+            for k, method in enumerate(METHODS):
+                form, pts, d = panels[method]
+                extra = (pts_e, d_e) if method == "learn a" else None
+                for j in range(2):
+                    ax = axes[i, 2 * k + j]
+                    plot_panel(
+                        ax, pts_true[j], pts[j], sel, targets[j], None if extra is None else extra[0][j]
+                    )
+                    kind = "training policy b" if j == 0 else "new policy b′"
+                    title = (
+                        f"{LABEL[sel]}, {method} (form {form}), {kind}\nEE distance final {d['final'][j]:.3f}"
+                    )
+                    if extra is not None:
+                        title += f"; {ENSEMBLE}-seed ensemble (blue) {extra[1]['final'][j]:.3f}"
+                    else:
+                        title += f", mean {d['mean'][j]:.3f}"
+                    ax.set_title(title, fontsize=9)
     fig.suptitle(
-        f"Fig. 5: true A (black) vs learnt Ã (red), {args.steps} steps from the same start; "
+        f"Fig. 5: true A (black) vs learnt Ã (red; blue: {ENSEMBLE}-seed ensemble of learn a), "
+        f"{args.steps} steps from the same start; "
         "grey: start posture", fontsize=11
     )  # fmt: skip
     fig.tight_layout()
@@ -264,7 +329,43 @@ def main(argv=None) -> None:
     )
     print(pi_summary)
     text = report(args, rows, notes, learn_rows, total.seconds, summary(checks, ranks) + "\n" + pi_summary)
-    write("fig5.md", text + policy_section(pi_rows))
+    write("fig5.md", text + ensemble_section(member_rows, spreads) + policy_section(pi_rows))
+
+
+def ensemble_section(member_rows, spreads) -> str:
+    """The "learn a" fits of the ensemble one by one, and their disagreement on the r′ path."""
+    table = []
+    for sel, s, rank, d in member_rows:
+        ok = ["✓" if d["final"][j] <= CRITERION else "✗" for j in range(2)]
+        table.append(
+            f"| {LABEL[sel]} | {s} | {rank} | {d['final'][0]:.3f} {ok[0]} | {d['final'][1]:.3f} {ok[1]} | "
+            f"{d['max'][1]:.3f} |"
+        )
+    passed = {
+        sel: sum(d["final"][1] <= CRITERION for s_, _s, _r, d in member_rows if s_ == sel)
+        for sel in SELECTIONS
+    }
+    spread_md = "; ".join(f"{LABEL[s]} max {mx:.3f}, at the end {end:.3f}" for s, mx, end in spreads)
+    return f"""
+## Algorithm 2 as a seed ensemble
+
+A single "learn a" fit is one draw from a wide distribution off the training states: the same
+data and options with another `seed` (k-means centres, restarts, validation split) replay r′
+anywhere between a pass and a miss by ten times the criterion (table below; the fits agree
+on the training data, `fig5_sensitivity.md`). `tc.learn_ensemble(X, U, members={ENSEMBLE}, ...)`
+learns the model with seeds 0…{ENSEMBLE - 1} (seed 0: the "learn a" model above) and
+`tc.ConstraintEnsemble` replays through the rank-1 projector nearest the members' mean
+projection (rows "{ENS}" above, form (b)). Members that pass r′ (final distance): {
+        ", ".join(f"{LABEL[s]} {passed[s]}/{ENSEMBLE}" for s in SELECTIONS)
+    }.
+
+| task space | seed | rank | r* final | r′ final | r′ max |
+|---|---|---|---|---|---|
+{chr(10).join(table)}
+
+The members' disagreement `ensemble.spread(q)` (mean ‖N_k − N‖_F/√2, about the sine of the
+angle between null directions) along the true r′ path: {spread_md}.
+"""
 
 
 def policy_section(pi_rows) -> str:
@@ -291,11 +392,17 @@ def fmt_target(t: torch.Tensor, idx: list[int]) -> str:
     return "(" + ", ".join(f"{names[i]}={float(t[i]):.3g}" for i in idx) + ")"
 
 
-def plot_panel(ax, pts_true: torch.Tensor, pts: torch.Tensor, sel: str, target: torch.Tensor) -> None:
-    """Arm postures (start grey, final black/red) and end-effector paths."""
+def plot_panel(
+    ax, pts_true: torch.Tensor, pts: torch.Tensor, sel: str, target: torch.Tensor, extra=None
+) -> None:
+    """Arm postures (start grey, final black/red; ``extra``, a second learnt rollout, blue) and
+    end-effector paths."""
     a0 = pts_true[0]
     ax.plot(a0[:, 0], a0[:, 1], "-o", color="0.65", lw=3, ms=4)
-    for P, color, ls in ((pts_true, "k", "-"), (pts, "tab:red", "--")):
+    paths = [(pts_true, "k", "-"), (pts, "tab:red", "--")] + (
+        [] if extra is None else [(extra, "tab:blue", ":")]
+    )
+    for P, color, ls in paths:
         ax.plot(P[::5, -1, 0], P[::5, -1, 1], ".", color=color, ms=3)
         ax.plot(P[:, -1, 0], P[:, -1, 1], ls, color=color, lw=1.5)
         fin = P[-1]
@@ -312,14 +419,16 @@ def plot_panel(ax, pts_true: torch.Tensor, pts: torch.Tensor, sel: str, target: 
 def summary(checks, ranks) -> str:
     """Bullet lines: rollouts within the 2 % criterion per method and form; wrong ranks."""
     out = []
-    for method in METHODS:
+    for method in (*METHODS, ENS):
         for form in ("a", "b"):
             mine = [c for c in checks if c[1] == method and c[2] == form]
             if not mine:
                 continue
             bad = [f"{LABEL[c[0]]} {c[3]} (max {c[4]:.3f})" for c in mine if c[4] > CRITERION]
+            end = sum(c[5] <= CRITERION for c in mine)
             line = (
-                f"{method}, form ({form}): {len(mine) - len(bad)}/{len(mine)} rollouts within {CRITERION:.3f}"
+                f"{method}, form ({form}): {end}/{len(mine)} rollouts end within {CRITERION:.3f}, "
+                f"{len(mine) - len(bad)}/{len(mine)} stay within it all the way"
             )
             out.append(line + (f"; outside: {', '.join(bad)}" if bad else ""))
     wrong = [f"{LABEL[s]} {m} (rank {r})" for s, m, r in ranks if r != 2]
@@ -343,7 +452,8 @@ def report(args, rows, notes, learn_rows, seconds, summary_md) -> str:
 
 Columns of the figure: "learn a" (Algorithm 2) for the training policy and the new target,
 then "learn λ" (Algorithm 1) likewise; rows: task spaces (x, z), (x, ψ), (z, ψ). Black: true
-constraint, `A⁺b′ + Nπ` with `A = ΛJ`, `b′ = ΛK(r′ − r)`; red: learnt constraint; grey: the
+constraint, `A⁺b′ + Nπ` with `A = ΛJ`, `b′ = ΛK(r′ − r)`; red: learnt constraint (one model);
+blue, in the "learn a" panels: the {ENSEMBLE}-seed ensemble of "learn a" (see below); grey: the
 start posture; the arm's links are drawn from the URDF chain's link frames (link1…end_effector).
 
 Setup (paper §IV-B): one training set per task space, {N_TRAJ} trajectories × {N_STEPS_TRAIN}
@@ -355,8 +465,8 @@ trajectory index of every sample (validation holds out whole trajectories). Gain
 dt = {arm_dt}, null-space
 policy π = −q (comfort posture q* = 0), the same as in training; rollouts of {args.steps} Euler steps
 (the training trajectories' length) from the start state of training trajectory 0.
-Learnt rollouts: **form (b)** `u = (I − Ñ) J⁺K(r′ − r) + Ñπ` for "learn a" (its Ã has no task
-coordinates); **form (a)** `u = Ã⁺ Λ̃K(r′ − r) + Ñπ`, `Ã = Λ̃J`, for "learn λ" (form (b) is
+Learnt rollouts: **form (b)** `u = (I − Ñ) J⁺K(r′ − r) + Ñπ` for "learn a" and its ensemble
+(its Ã has no task coordinates); **form (a)** `u = Ã⁺ Λ̃K(r′ − r) + Ñπ`, `Ã = Λ̃J`, for "learn λ" (form (b) is
 also reported for it: with `Ã = Λ̃J` and `J` invertible, `(I − Ñ)J⁺ = Ã⁺Λ̃`, so the two forms are
 the same law and their rows below coincide). Both from `torch_constraints.control`.
 
@@ -374,11 +484,11 @@ z′ = 2 — the paper gives r′ = (−1, 2)ᵀ for 2-D task coordinates only.
 
 ## End-effector distance between the true and learnt rollouts
 
-Arm reach {REACH} (links 1, 1, 0.5): the 2 % criterion is {CRITERION:.3f}; ✓/✗ compares the
-*max* distance over the path with it. Last two columns: distance of the controlled coordinates
-from the target at the end (true, learnt), in task units (ψ in rad); last: the joint-space
-distance (rad) between the two final postures (the null-space motion, which the figure's
-final postures show).
+Arm reach {REACH} (links 1, 1, 0.5): the 2 % criterion is {CRITERION:.3f}; the issue asks for the
+*final* distance; ✓/✗ compares the stricter *max* distance over the path with it. The two
+columns after it: distance of the controlled coordinates from the target at the end (true,
+learnt), in task units (ψ in rad); last: the joint-space distance (rad) between the two final
+postures (the null-space motion, which the figure's final postures show).
 
 | task space | method | form | task policy | final | mean | max | true ‖r−r*‖ | learnt ‖r−r*‖ | final ‖Δq‖ |
 |---|---|---|---|---|---|---|---|---|---|

@@ -510,8 +510,9 @@ from torch_constraints.systems.planar_arm import PlanarArm, selection_rows
         has to find a selection of Jacobian rows, and $J(q)$ is known everywhere; learn a's rows are
         RBF functions of the state, fitted where the data are, and they extrapolate there. How much
         learn a misses depends on the data and settings: at paper settings
-        ([`fig5.md`](../experiments/results/fig5.md)) its final end-effector distance at $r'$ is 0.20
-        (2 % of the reach is 0.05), while learn λ stays within 0.006 for every task space.
+        ([`fig5.md`](../experiments/results/fig5.md)) the single learn a model ends 0.56 from the true
+        rollout at $r'$ (2 % of the reach is 0.05), a six-seed ensemble of it (below) 0.011, and learn λ
+        stays within 0.006 for every task space.
         """
     ),
     code(
@@ -521,6 +522,43 @@ from torch_constraints.systems.planar_arm import PlanarArm, selection_rows
             print(f"{k:8s} r′ rollout: final state {dist[-1]:.3f} rad from the nearest training state (max {dist.max():.3f})")
         gap = torch.cdist(train.X, train.X).fill_diagonal_(float("inf")).min(dim=1).values.median()
         print(f"(median distance between neighbouring training states: {gap:.3f} rad)")
+        """
+    ),
+    md(
+        """
+        ## Learn a as a seed ensemble
+
+        Off the training states a single learn a fit is one draw from a wide distribution: the same
+        data with another `seed` (k-means centres, restarts, validation split) gives rows that
+        agree on the data and turn differently away from it. `tc.learn_ensemble` learns the model
+        with several seeds; the `tc.ConstraintEnsemble` it returns predicts with the projector
+        nearest the mean of the members' $\\tilde N_k(x)$, and `control` replays through it like
+        through a model. `ensemble.spread(q)` is the members' disagreement (about the sine of the
+        angle between their null directions): large where the data say little.
+        """
+    ),
+    code(
+        """
+        ens = tc.learn_ensemble(train.X, train.U, members=4, ns_basis=40, constraint_basis=16,
+                                centres="kmeans", groups=train.traj)
+        print(ens)
+        runs = {f"seed {s}": m for s, m in enumerate(ens.members)} | {"ensemble": ens}
+        print("end-effector distance to the true rollout at the end (r*, r′):")
+        for k, m in runs.items():
+            pol = control.projected_policy(m, arm.task, targets, arm.gain, arm.null_space_policy)
+            d = (joints_xz(control.rollout(start, pol, 50, arm.dt))[..., -1, :] - pts["true"][..., -1, :]).norm(dim=-1)
+            print(f"  {k:9s} {d[0, -1]:.4f}  {d[1, -1]:.4f}")
+        print(f"spread on the training states: median {ens.spread(train.X).median():.3f}; "
+              f"on the true r′ path: max {ens.spread(traj['true'][1]).max():.3f}")
+        """
+    ),
+    md(
+        """
+        Here seed 0 — the learn a model above — misses $r'$ by far more than 2 % of the reach, the
+        other seeds do not, and the ensemble ends closest of all; its members agree on the training
+        states and part ways along the $r'$ path. Which seed misses is chance: on Fig. 5's data and
+        settings single fits end within 2 % of the reach at $r'$ in about half of the trials, six-seed
+        ensembles in all six measured ([`fig5_ensemble.md`](../experiments/results/fig5_ensemble.md)).
         """
     ),
     md(
