@@ -1,6 +1,7 @@
 """Seed ensembles (torch_constraints.ensemble): the nearest projector to the members' mean."""
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -120,3 +121,13 @@ def test_ensemble_docstring_example():
     import torch_constraints.ensemble as mod
 
     assert doctest.testmod(mod, raise_on_error=False).failed == 0
+
+
+def test_learn_ensemble_logs_one_run_per_member(tmp_path):
+    d = _linear(0.4)
+    ens = learn_ensemble(d.X, d.U, seeds=[0, 7], log_dir=tmp_path, run_name="ens")
+    assert [Path(m.run_dir).name for m in ens.members] == ["ens-seed0", "ens-seed7"]
+    assert all(any(Path(m.run_dir).glob("events.out.tfevents.*")) for m in ens.members)
+    auto = learn_ensemble(d.X, d.U, members=2, log_dir=tmp_path / "auto")
+    names = [Path(m.run_dir).name for m in auto.members]
+    assert names[0].endswith("-ensemble-seed0") and names[1].endswith("-ensemble-seed1")

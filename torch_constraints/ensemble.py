@@ -11,6 +11,7 @@ rows parametrise up to rotations within the row space (which differ from fit to 
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -136,7 +137,8 @@ def learn_ensemble(
         members: number of members (seeds ``0 .. members - 1``) unless ``seeds`` is given.
         seeds: the members' seeds (k-means centres, restarts, validation split).
         **options: passed to every :func:`~torch_constraints.learn_constraints` call (not
-            ``seed``).
+            ``seed``). With ``log_dir``, member ``s`` logs to the run ``{run_name}-seed{s}``
+            (``run_name`` defaults to a time stamp and ``-ensemble``).
 
     Example:
         >>> from torch_constraints.systems import toy
@@ -156,4 +158,12 @@ def learn_ensemble(
         raise ValueError("seeds is empty")
     if torch.as_tensor(X).ndim != 2:
         raise ValueError("learn_ensemble takes one problem: X (N, P)")
-    return ConstraintEnsemble(learn_constraints(X, U, seed=s, **options) for s in seeds)
+    names = dict.fromkeys(seeds)
+    if options.get("log_dir") is not None:
+        base = options.pop("run_name", None) or time.strftime("%Y%m%d-%H%M%S") + "-ensemble"
+        names = {s: f"{base}-seed{s}" for s in seeds}
+    members = []
+    for s in seeds:
+        kw = options if names[s] is None else {**options, "run_name": names[s]}
+        members.append(learn_constraints(X, U, seed=s, **kw))
+    return ConstraintEnsemble(members)
