@@ -1,5 +1,6 @@
 """Seed ensembles (torch_constraints.ensemble): the nearest projector to the members' mean."""
 
+import json
 import math
 from pathlib import Path
 
@@ -131,3 +132,36 @@ def test_learn_ensemble_logs_one_run_per_member(tmp_path):
     auto = learn_ensemble(d.X, d.U, members=2, log_dir=tmp_path / "auto")
     names = [Path(m.run_dir).name for m in auto.members]
     assert names[0].endswith("-ensemble-seed0") and names[1].endswith("-ensemble-seed1")
+
+
+def _manifest(members) -> str:
+    return json.dumps({"format": "torch_constraints.ensemble", "members": members})
+
+
+def test_ensemble_save_and_load(tmp_path, two_constant_models):
+    ens = ConstraintEnsemble(two_constant_models)
+    ens.save(tmp_path / "ens")
+    back = tc.load_ensemble(tmp_path / "ens")
+    X = 2 * torch.rand(7, 2, dtype=torch.float64) - 1
+    assert torch.equal(back.projection(X), ens.projection(X)) and back.rank == ens.rank
+    with pytest.raises(FileNotFoundError, match="no ensemble directory"):
+        tc.load_ensemble(tmp_path / "nowhere")
+    (tmp_path / "ens" / "member_1.pt").unlink()
+    with pytest.raises(ValueError, match="member_1.pt .* is missing"):
+        tc.load_ensemble(tmp_path / "ens")
+    (tmp_path / "ens" / "ensemble.json").write_text('{"format": "x", "members": ["member_0.pt"]}')
+    with pytest.raises(ValueError, match="not a torch_constraints ensemble manifest"):
+        tc.load_ensemble(tmp_path / "ens")
+    (tmp_path / "ens" / "ensemble.json").write_text(_manifest(["../x.pt"]))
+    with pytest.raises(ValueError, match="not a torch_constraints ensemble manifest"):
+        tc.load_ensemble(tmp_path / "ens")
+    (tmp_path / "ens" / "ensemble.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="not a torch_constraints ensemble manifest"):
+        tc.load_ensemble(tmp_path / "ens")
+    (tmp_path / "ens" / "ensemble.json").write_text("not json")
+    with pytest.raises(ValueError, match="no readable ensemble.json"):
+        tc.load_ensemble(tmp_path / "ens")
+    (tmp_path / "ens" / "member_0.pt").write_bytes(b"garbage")
+    (tmp_path / "ens" / "ensemble.json").write_text(_manifest(["member_0.pt"]))
+    with pytest.raises(ValueError, match="member_0.pt"):
+        tc.load_ensemble(tmp_path / "ens")

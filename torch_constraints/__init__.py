@@ -8,7 +8,7 @@ Implements Lin, Ray & Howard, "Learning Task Constraints in Operational Space Fo
 from . import io, metrics, objectives
 from .api import FORMAT_VERSION, LearnedConstraints, learn_constraints, load
 from .basis import RBFBasis
-from .ensemble import ConstraintEnsemble, learn_ensemble
+from .ensemble import ConstraintEnsemble, learn_ensemble, load_ensemble
 from .evaluation import evaluate
 from .io import read_recording
 from .metrics import ncpe, nnce, npoe, nppe, nupe
@@ -28,6 +28,7 @@ __all__ = [
     "learn_constraints",
     "learn_ensemble",
     "load",
+    "load_ensemble",
     "metrics",
     "ncpe",
     "nnce",

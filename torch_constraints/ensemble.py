@@ -11,17 +11,23 @@ rows parametrise up to rotations within the row space (which differ from fit to 
 
 from __future__ import annotations
 
+import json
+import os
 import time
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor
 
-from .api import LearnedConstraints, learn_constraints
+from .api import LearnedConstraints, learn_constraints, load
 
-__all__ = ["ConstraintEnsemble", "learn_ensemble"]
+__all__ = ["ConstraintEnsemble", "learn_ensemble", "load_ensemble"]
+
+_MANIFEST = "ensemble.json"
+_FORMAT = "torch_constraints.ensemble"
 
 
 class ConstraintEnsemble:
@@ -77,6 +83,20 @@ class ConstraintEnsemble:
     def __repr__(self) -> str:
         ranks = [m.rank for m in self.members]
         return f"ConstraintEnsemble(members={len(self)}, rank={self.rank}, member_ranks={ranks})"
+
+    def save(self, directory: str | os.PathLike) -> None:
+        """Write the members to ``directory`` (created), one model file each
+        (:meth:`LearnedConstraints.save`), and a manifest ``ensemble.json`` naming them, last
+        (a directory without it is not an ensemble). Read back with :func:`load_ensemble`."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        names = [f"member_{k}.pt" for k in range(len(self.members))]
+        for m, name in zip(self.members, names, strict=True):
+            m.save(directory / name)
+        manifest = {"format": _FORMAT, "members": names}
+        tmp = directory / (_MANIFEST + ".tmp")
+        tmp.write_text(json.dumps(manifest, indent=1))
+        os.replace(tmp, directory / _MANIFEST)
 
     @property
     def dtype(self) -> torch.dtype:
@@ -166,4 +186,37 @@ def learn_ensemble(
     for s in seeds:
         kw = options if names[s] is None else {**options, "run_name": names[s]}
         members.append(learn_constraints(X, U, seed=s, **kw))
+    return ConstraintEnsemble(members)
+
+
+def load_ensemble(
+    directory: str | os.PathLike, map_location=None, features: Callable | None = None
+) -> ConstraintEnsemble:
+    """Read an ensemble written by :meth:`ConstraintEnsemble.save`: every member through
+    :func:`~torch_constraints.load` (its checks included; ``features`` for Algorithm 1 members).
+    A directory without a valid manifest, or a missing or bad member file, raises ``ValueError``
+    (``FileNotFoundError`` for a missing directory) naming it."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"no ensemble directory at {directory}")
+    path = directory / _MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{directory} has no readable {_MANIFEST} ({type(e).__name__}: {e})") from None
+    if not isinstance(manifest, dict):
+        manifest = {}
+    names = manifest.get("members")
+    if (
+        manifest.get("format") != _FORMAT
+        or not isinstance(names, list)
+        or not names
+        or not all(isinstance(n, str) and Path(n).name == n for n in names)
+    ):
+        raise ValueError(f"{path} is not a torch_constraints ensemble manifest")
+    members = []
+    for name in names:
+        if not (directory / name).is_file():
+            raise ValueError(f"{directory}: member file {name} named in {_MANIFEST} is missing")
+        members.append(load(directory / name, map_location=map_location, features=features))
     return ConstraintEnsemble(members)
