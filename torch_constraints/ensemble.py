@@ -61,12 +61,10 @@ class ConstraintEnsemble:
             if m.batched:
                 raise ValueError(f"member {i} is a batched model: pass single problems, model[b]")
         first = members[0]
-        P = first._cm.basis.centres.shape[-1]
+        P = first.config["state_dim"]
         for i, m in enumerate(members[1:], 1):
-            if m._cm.basis.centres.shape[-1] != P:
-                raise ValueError(
-                    f"member {i} takes {m._cm.basis.centres.shape[-1]} state columns, member 0 {P}"
-                )
+            if m.config["state_dim"] != P:
+                raise ValueError(f"member {i} takes {m.config['state_dim']} state columns, member 0 {P}")
             if (m.dtype, m.device) != (first.dtype, first.device):
                 raise ValueError(
                     f"member {i} is {m.dtype} on {m.device}, member 0 {first.dtype} on {first.device}"
@@ -107,30 +105,32 @@ class ConstraintEnsemble:
     def device(self) -> torch.device:
         return self.members[0].device
 
+    def _member_projections(self, X: Any) -> Tensor:
+        """``N_k(x)`` of the :attr:`used` members, ``(K, N, Q, Q)``."""
+        return torch.stack([m.projection(X) for m in self.used])
+
     @torch.no_grad()
     def mean_projection(self, X: Any) -> Tensor:
         """``mean_k N_k(x)`` over :attr:`used`, ``(N, Q, Q)``: symmetric, eigenvalues in
         ``[0, 1]``, in general not a projector."""
-        return torch.stack([m.projection(X) for m in self.used]).mean(0)
+        return self._member_projections(X).mean(0)
 
-    def _eig(self, X: Any) -> tuple[Tensor, Tensor]:
-        """Eigenvalues (ascending) and eigenvectors of the mean projection."""
-        vals, vecs = torch.linalg.eigh(self.mean_projection(X))
-        return vals, vecs
+    def _nearest(self, mean: Tensor) -> Tensor:
+        """The rank-``Q - S`` projector nearest ``mean``: its ``Q - S`` leading eigenvectors."""
+        V = torch.linalg.eigh(mean)[1][..., self.rank :]
+        return V @ V.transpose(-1, -2)
 
     @torch.no_grad()
     def projection(self, X: Any) -> Tensor:
         """Eq. (3) of the ensemble: the rank-``Q - S`` projector nearest the mean, ``(N, Q, Q)``."""
-        _, vecs = self._eig(X)
-        V = vecs[..., self.rank :]  # the Q - S leading eigenvectors
-        return V @ V.transpose(-1, -2)
+        return self._nearest(self.mean_projection(X))
 
     @torch.no_grad()
     def constraint(self, X: Any) -> Tensor:
         """Orthonormal rows ``(N, S, Q)`` of the ensemble's row space (``I - N = A^T A``): the
         ``S`` trailing eigenvectors of the mean projection. For Algorithm 1 members these are
         not ``Lam Phi`` itself but span the same space (the projection is the same)."""
-        _, vecs = self._eig(X)
+        vecs = torch.linalg.eigh(self.mean_projection(X))[1]  # ascending eigenvalues
         return vecs[..., : self.rank].transpose(-1, -2)
 
     @torch.no_grad()
@@ -143,9 +143,9 @@ class ConstraintEnsemble:
         """The members' disagreement ``(N,)``: ``mean_k ||N_k(x) - N(x)||_F / sqrt(2)``, the
         ensemble's ``N`` as in :meth:`projection` (for one-dimensional null spaces about the
         sine of the angle between a member's and the ensemble's null direction)."""
-        N = self.projection(X)
-        d = torch.stack([(m.projection(X) - N).square().sum((-1, -2)).sqrt() for m in self.used])
-        return d.mean(0) / 2**0.5
+        Ns = self._member_projections(X)
+        N = self._nearest(Ns.mean(0))
+        return (Ns - N).square().sum((-1, -2)).sqrt().mean(0) / 2**0.5
 
 
 def learn_ensemble(
@@ -179,15 +179,12 @@ def learn_ensemble(
         raise ValueError("seeds is empty")
     if torch.as_tensor(X).ndim != 2:
         raise ValueError("learn_ensemble takes one problem: X (N, P)")
-    names = dict.fromkeys(seeds)
-    if options.get("log_dir") is not None:
-        base = options.pop("run_name", None) or time.strftime("%Y%m%d-%H%M%S") + "-ensemble"
-        names = {s: f"{base}-seed{s}" for s in seeds}
-    members = []
-    for s in seeds:
-        kw = options if names[s] is None else {**options, "run_name": names[s]}
-        members.append(learn_constraints(X, U, seed=s, **kw))
-    return ConstraintEnsemble(members)
+    if options.get("log_dir") is None:
+        return ConstraintEnsemble(learn_constraints(X, U, seed=s, **options) for s in seeds)
+    base = options.pop("run_name", None) or time.strftime("%Y%m%d-%H%M%S") + "-ensemble"
+    return ConstraintEnsemble(
+        learn_constraints(X, U, seed=s, run_name=f"{base}-seed{s}", **options) for s in seeds
+    )
 
 
 def load_ensemble(
