@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from torch_constraints.models import NullSpaceResidual, RowResidual
+from torch_constraints.learn.residuals import NullSpaceResidual, RowResidual
 from torch_constraints.spherical import _products, angles_to_unit, angles_to_unit_jacobian, unit_and_jacobian
 
 DT = torch.float64
@@ -113,9 +113,9 @@ def test_gauss_newton_matrix_is_explicit_jacobian_product(L, K, split, monkeypat
     from torch_constraints import solvers
 
     if split.startswith("chunks"):
-        monkeypatch.setattr(solvers, "_CHUNK_BYTES", 2000)
+        monkeypatch.setattr(solvers.problem, "_CHUNK_BYTES", 2000)
     if split in ("blocks", "chunks"):  # else the few small problems take the one broadcast
-        monkeypatch.setattr(solvers, "_BLOCK_BYTES", 500)
+        monkeypatch.setattr(solvers.problem, "_BLOCK_BYTES", 500)
     g = torch.Generator().manual_seed(7 * L + K)
     B, N, M = 3, 13, 4
     beta = torch.rand(B, N, M, dtype=DT, generator=g)

@@ -8,6 +8,8 @@ import torch
 
 import torch_constraints as tc
 from torch_constraints import trainer as trainer_module
+from torch_constraints.learn import parallel
+from torch_constraints.learn import selection as selection_module
 from torch_constraints.metrics import nnce, npoe, nppe
 from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import PlanarArm
@@ -236,7 +238,7 @@ def test_row_ridge_auto_batched_ridges_equal_one_grow_per_ridge(monkeypatch):
     X, U = d.X.reshape(2, -1, 3), d.U.reshape(2, -1, 3)
     kw = dict(centres="kmeans", ns_basis=16, row_model="auto", row_ridge="auto")
     batched = tc.learn_constraints(X, U, **kw)
-    monkeypatch.setattr(trainer_module, "one_chunk", lambda *a: False)
+    monkeypatch.setattr(selection_module, "one_chunk", lambda *a: False)
     apart = tc.learn_constraints(X, U, **kw)
     assert torch.equal(batched.train_info.row_ridge, apart.train_info.row_ridge)
     assert torch.equal(batched.ranks, apart.ranks)
@@ -308,22 +310,21 @@ def test_batch_split_errors_and_worker_count(monkeypatch):
         tc.learn_constraints(tr.X, tr.U, workers=0)
     with pytest.raises(ValueError, match="workers"):
         tc.learn_constraints(tr.X, tr.U, workers="many")
-    t = trainer_module.Trainer()
-    n = trainer_module.SPLIT_MIN_PROBLEMS
+    n = parallel.SPLIT_MIN_PROBLEMS
     monkeypatch.setattr(torch, "get_num_threads", lambda: 2)
-    assert t._n_workers(torch.zeros(2 * n, 3, 2)) == 2
-    assert t._n_workers(torch.zeros(2 * n - 1, 3, 2)) == 1  # small batches: one solve
+    assert parallel.n_workers("auto", torch.zeros(2 * n, 3, 2)) == 2
+    assert parallel.n_workers("auto", torch.zeros(2 * n - 1, 3, 2)) == 1  # small batches: one solve
     monkeypatch.undo()
-    assert trainer_module.Trainer(workers=8)._n_workers(torch.zeros(3, 3, 2)) == 3  # at most B
+    assert parallel.n_workers(8, torch.zeros(3, 3, 2)) == 3  # at most B
 
     # an error in a worker thread reaches the caller, and the thread count is restored
     threads = torch.get_num_threads()
     fit = trainer_module.Trainer._fit
 
-    def fail_on_last(self, X, *a):
+    def fail_on_last(self, stages, X, *a):
         if X.shape[0] == 1:
             raise FloatingPointError("boom")
-        return fit(self, X, *a)
+        return fit(self, stages, X, *a)
 
     monkeypatch.setattr(trainer_module.Trainer, "_fit", fail_on_last)
     with pytest.raises(FloatingPointError, match="boom"):
@@ -337,7 +338,7 @@ def test_merged_logs_of_batch_parts():
     h = lambda T, B, C, v: torch.full((T, B, C), float(v))  # noqa: E731
     a = [("step1", h(3, 2, 1, 1)), ("rows/r0", h(2, 2, 2, 2)), ("rows/r0", h(1, 2, 1, 3))]
     b = [("step1", h(5, 1, 1, 4)), ("rows/refine", h(2, 1, 1, 5))]
-    out = trainer_module._merge_logs([a, b], [2, 1])
+    out = parallel.merge_logs([a, b], [2, 1])
     assert [t for t, _ in out] == ["step1", "rows/r0", "rows/r0", "rows/refine"]
     step1 = out[0][1]
     assert step1.shape == (5, 3, 1)

@@ -62,7 +62,7 @@ def test_logged_tags_and_eq10_match_the_trainer(data, tmp_path):
     # step 1: eq. (6) falls (LM accepts only decreasing steps) and ends at the model's cost
     e6 = [e.value for e in ea.Scalars("step1/eq6/restart0")]
     assert all(b <= a * (1 + 1e-6) for a, b in zip(e6, e6[1:], strict=False))
-    assert e6[-1] == pytest.approx(float(model._ns_cost[0]), rel=1e-5, abs=1e-12)
+    assert e6[-1] == pytest.approx(float(model.ns_cost), rel=1e-5, abs=1e-12)
     assert {"figures/rank_curve", "figures/field"} <= set(ea.Tags()["images"])
     # hparams sit in the same run folder
     assert "hparam/rank" in scalars and ea.Scalars("hparam/rank")[0].value == 1

@@ -142,7 +142,6 @@ def test_eq10_with_u_ts_from_u_is_distance_to_projected_u():
     V = torch.randn(4, 6, 5, generator=g, dtype=DT)
     NU = (Nm @ U[..., None])[..., 0]
     expected = (V - NU).square().sum((-1, -2))
-    # (the projector is exact to its 1e-10 regularisation, eq. 3)
     assert torch.allclose(eq10(V, U - V, Nm), expected, rtol=1e-8)
     assert torch.allclose(eq10(NU, U - NU, Nm), torch.zeros(4, dtype=DT), atol=1e-8)
 
@@ -151,16 +150,17 @@ def test_eq10_with_u_ts_from_u_is_distance_to_projected_u():
 def test_null_space_projector_properties(S, Q):
     g = _gen(10 * S + Q)
     A = torch.randn(4, 7, S, Q, generator=g, dtype=DT)  # full rank almost surely
-    Nm = null_space_projector(A)
-    assert Nm.shape == (4, 7, Q, Q)
     eye = torch.eye(Q, dtype=DT)
-    # The projector is computed as I - A^T (A A^T + delta I)^-1 A with delta = 1e-10 tr(A A^T)
-    # (documented): each eigenvalue of A^+ A is shrunk from 1 to s^2 / (s^2 + delta), so the
-    # spectral-norm distance to the exact projector is at most delta / s_min^2 per matrix. The
-    # tolerances below are that bound (x 1.01) plus round-off, not a guess.
+    exact = eye - torch.linalg.pinv(A) @ A  # eq. (3) with the Moore-Penrose pseudo-inverse
+    assert torch.equal(null_space_projector(A), exact)  # the public eq. (3) is exactly this
+    # The learnt models' smooth projector is I - A^T (A A^T + delta I)^-1 A with delta = 1e-10
+    # tr(A A^T) (documented): each eigenvalue of A^+ A is shrunk from 1 to s^2 / (s^2 + delta),
+    # so the spectral-norm distance to the exact projector is at most delta / s_min^2 per
+    # matrix. The tolerances below are that bound (x 1.01) plus round-off, not a guess.
+    Nm = eye - row_space_projector(A)
+    assert Nm.shape == (4, 7, Q, Q)
     sv = torch.linalg.svdvals(A)
     bound = 1.01 * 1e-10 * sv.square().sum(-1) / sv[..., -1].square() + 1e-12
-    exact = eye - torch.linalg.pinv(A) @ A  # eq. (3) with the Moore-Penrose pseudo-inverse
     assert bool((torch.linalg.matrix_norm(Nm - exact, ord=2) <= bound).all())
     assert torch.allclose(Nm, Nm.transpose(-1, -2), atol=1e-12)
     assert bool((torch.linalg.matrix_norm(Nm @ Nm - Nm, ord=2) <= bound).all())
@@ -172,7 +172,6 @@ def test_null_space_projector_properties(S, Q):
     # N A^T = 0: the rows of A are in the kernel of N.
     NA = torch.linalg.matrix_norm(Nm @ A.transpose(-1, -2), ord=2)
     assert bool((NA <= bound * sv[..., 0] + 1e-12).all())
-    assert torch.allclose(row_space_projector(A), eye - Nm, atol=1e-14)
 
 
 def test_null_space_projector_orthonormal_rows_is_exact():
@@ -324,7 +323,7 @@ def test_sum_last_is_torch_sum_to_the_bit(n, dtype):
 def test_one_row_projection_is_the_matmuls_value_to_the_bit(R, dtype):
     """``_project`` of one row by products and sequential adds equals the batched matmuls
     ``(Lam v)^T Lam`` it replaces, exactly; more rows (and R > 4) keep the matmuls."""
-    from torch_constraints.models import _project
+    from torch_constraints.learn.residuals import project as _project
 
     g = torch.Generator().manual_seed(R)
     for s in (1, 2):

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 import torch_constraints as tc
+from torch_constraints.learn.refine import loo_residuals
 from torch_constraints.systems import toy
-from torch_constraints.trainer import Trainer
 
 DT = torch.float64
 
@@ -32,7 +32,7 @@ def test_leave_out_residuals_equal_refits(grouped):
     groups = torch.tensor([0, 0, 1, 1, 1, 2, 3, 3, 4, 5, 5, 5, 6, 6]) if grouped else None
     labels = groups if grouped else torch.arange(14)
     leave = [labels == v for v in labels.unique()]
-    got = Trainer(groups=groups)._loo_residuals(beta, U, groups)
+    got = loo_residuals(beta, U, groups)
     assert torch.allclose(got, _refit_residuals(beta, U, leave), atol=1e-10)
 
 
@@ -61,7 +61,7 @@ def test_refined_constraint_is_the_joint_eq10_minimum(sinusoid):
     span (a sweep over the angle of the row), and the refined u_ns is that minimiser's."""
     train, _, _, model = sinusoid
     X, U = train.X, train.U
-    beta = model._ns.basis(X)
+    beta = model.null_space_model.basis(X)
     Ub = torch.linalg.svd(beta, full_matrices=False)[0]
 
     def joint(Nm):  # min over W of sum ||N u - beta W||^2

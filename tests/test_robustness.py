@@ -41,7 +41,7 @@ from hypothesis.extra import numpy as hnp
 from torch import Tensor
 
 import torch_constraints as tc
-from torch_constraints.api import _max_abs
+from torch_constraints.checks import max_abs as _max_abs
 from torch_constraints.metrics import nppe
 from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import PlanarArm
@@ -712,7 +712,7 @@ def test_load_mutated_model_file_property(small_model, where, value, delete):
         del node[where[-1]]
     else:
         node[where[-1]] = value
-    from torch_constraints.api import _digest
+    from torch_constraints.fileformat import _digest
 
     state["sha256"] = _digest(state)  # a valid checksum: exercise the checks behind it
     with tempfile.TemporaryDirectory() as tmp:
@@ -726,7 +726,7 @@ def test_load_mutated_model_file_property(small_model, where, value, delete):
         X = d.X[None] if loaded.batched else d.X
         P = loaded.projection(X)
         assert P.shape == (*X.shape[:-1], 2, 2) and bool(torch.isfinite(P).all())
-        if loaded._ns is not None:
+        if loaded.null_space_model is not None:
             assert bool(torch.isfinite(loaded.null_space_component(X)).all())
 
 
@@ -1323,7 +1323,7 @@ def test_load_bit_flips(tmp_path, small_model):
 def test_digest_of_odd_strides():
     """A size-1 dimension may carry any stride (a bit flip in a file's stride field did):
     the file digest hashes the values, as of a standard-layout copy, instead of failing."""
-    from torch_constraints.api import _digest
+    from torch_constraints.fileformat import _digest
 
     odd = torch.as_strided(torch.arange(40, dtype=torch.float64), (1,), (33,))
     assert _digest({"w": odd}) == _digest({"w": torch.tensor([0.0], dtype=torch.float64)})

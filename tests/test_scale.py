@@ -6,21 +6,20 @@ import pytest
 import torch
 
 import torch_constraints as tc
+from torch_constraints.learn.splits import selection_points
 from torch_constraints.objectives import eq10
 from torch_constraints.systems import toy
-from torch_constraints.trainer import Trainer
 
 
 def test_selection_subsample_takes_whole_groups():
     groups = torch.arange(1000) // 50  # 20 trajectories of 50
-    t = Trainer(select_points=120, groups=groups, seed=3)
-    idx = t._selection_points(1000, "cpu")
+    idx = selection_points(1000, 120, 3, groups, "cpu")
     chosen = torch.unique(groups[idx])
     assert len(chosen) == 3  # 2 groups hold 100 < 120 points: a third is needed
     assert torch.equal(idx, torch.nonzero(torch.isin(groups, chosen)).squeeze(1))  # whole groups
-    assert torch.equal(idx, t._selection_points(1000, "cpu"))  # seeded
-    assert Trainer(select_points=120, seed=3)._selection_points(100, "cpu") is None  # small N: all
-    plain = Trainer(select_points=120, seed=3)._selection_points(1000, "cpu")
+    assert torch.equal(idx, selection_points(1000, 120, 3, groups, "cpu"))  # seeded
+    assert selection_points(100, 120, 3, None, "cpu") is None  # small N: all
+    plain = selection_points(1000, 120, 3, None, "cpu")
     assert len(plain) == 120 and len(torch.unique(plain)) == 120
 
 

@@ -2,7 +2,7 @@
 
 import torch
 
-from torch_constraints.models import NullSpaceResidual
+from torch_constraints.learn.residuals import NullSpaceResidual
 from torch_constraints.solvers import BasisLeastSquares, levenberg_marquardt
 
 DT = torch.float64
@@ -44,8 +44,8 @@ def test_linearize_into_a_given_array_is_the_same(monkeypatch):
     W = torch.randn(B, M, Q, dtype=DT, generator=g)
     mask = (torch.rand(B, N, generator=g) > 0.2).to(DT)
     prob = BasisLeastSquares(beta, NullSpaceResidual(U), Q, weight=mask)
-    for chunk_bytes in (solvers._CHUNK_BYTES, 4000):  # one chunk; then a few points per chunk
-        monkeypatch.setattr(solvers, "_CHUNK_BYTES", chunk_bytes)
+    for chunk_bytes in (solvers.problem._CHUNK_BYTES, 4000):  # one chunk; then a few points per chunk
+        monkeypatch.setattr(solvers.problem, "_CHUNK_BYTES", chunk_bytes)
         cost, grad, H = prob.linearize(W)
         out = torch.full((B, M * Q, M * Q), 123.0, dtype=DT)
         cost2, grad2, H2 = prob.linearize(W, out=out)

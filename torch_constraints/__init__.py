@@ -6,14 +6,16 @@ Implements Lin, Ray & Howard, "Learning Task Constraints in Operational Space Fo
 """
 
 from . import io, metrics, objectives
-from .api import FORMAT_VERSION, LearnedConstraints, learn_constraints, load
+from .api import learn_constraints
 from .basis import RBFBasis
 from .ensemble import ConstraintEnsemble, learn_ensemble, load_ensemble
 from .evaluation import evaluate
+from .fileformat import FORMAT_VERSION, load
 from .io import read_recording
 from .metrics import ncpe, nnce, npoe, nppe, nupe
+from .model import LearnedConstraints
 from .spherical import angles_to_unit, unit_to_angles
-from .trainer import Trainer
+from .trainer import Trainer, TrainInfo
 
 __all__ = [
     "ConstraintEnsemble",
@@ -21,6 +23,7 @@ __all__ = [
     "LearnedConstraints",
     "RBFBasis",
     "Trainer",
+    "TrainInfo",
     "angles_to_unit",
     "evaluate",
     "io",

@@ -12,12 +12,14 @@ centres ``c_m`` on a grid (the toy example, §IV-A) or by k-means (the arm and t
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import Tensor, nn
 
-__all__ = ["RBFBasis", "grid_centres", "kmeans_centres"]
+from .choices import CENTRES, check_choice
 
-CENTRES = ("auto", "grid", "cells", "kmeans")
+__all__ = ["RBFBasis", "grid_centres", "kmeans_centres"]
 
 # Lengths within [2**-40, 2**40] are used as given; outside it (X in 1e-30 m, say) distances are
 # measured in units of a power of two, which is exact, so that squares neither under- nor
@@ -169,8 +171,7 @@ class RBFBasis(nn.Module):
         otherwise; ``"cells"`` is the grid of cell midpoints (see :func:`grid_centres`). The
         width is ``width_scale`` times the mean distance between centres (§IV).
         """
-        if centres not in CENTRES:
-            raise ValueError(f"centres must be one of {CENTRES}, got {centres!r}")
+        check_choice("centres", centres, CENTRES)
         P = X.shape[-1]
         if M == 1:
             C = X.mean(-2, keepdim=True)
@@ -189,6 +190,15 @@ class RBFBasis(nn.Module):
         width = mean_centre_distance(C) * width_scale
         width = torch.where(width > 0, width, torch.ones_like(width))
         return cls(C * unit, width * unit[:, 0, 0])
+
+    def select(self, idx: Tensor | slice) -> RBFBasis:
+        """The problems ``idx`` of the batch (copies)."""
+        return RBFBasis(self.centres[idx].clone(), self.width[idx].clone())
+
+    @staticmethod
+    def cat(bases: Sequence[RBFBasis]) -> RBFBasis:
+        """The batches of ``bases`` (all with the same ``M``) joined, in order."""
+        return RBFBasis(torch.cat([b.centres for b in bases]), torch.cat([b.width for b in bases]))
 
     def forward(self, X: Tensor) -> Tensor:
         """Features ``(B, N, M)`` of states ``X (B, N, P)``; rows sum to one."""

@@ -26,8 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from .basis import CENTRES
-from .trainer import REFINES
+from .choices import CENTRES, REFINES
 
 PROG = "torch-constraints"
 #: The repository's experiment scripts (present in a source checkout / editable install).
@@ -369,7 +368,7 @@ def cmd_evaluate(args) -> int:
         X = torch.as_tensor(rec.X, dtype=model.dtype, device=model.device)
         U = torch.as_tensor(rec.U, dtype=model.dtype, device=model.device)
         e10 = None
-        if model._ns is not None:  # a truth-free score: eq. (10) with the model's own u~_ns
+        if model.null_space_model is not None:  # a truth-free score: eq. (10) with the model's own u~_ns
             u_ns = model.null_space_component(X)
             e10 = eq10(u_ns, U - u_ns, model.projection(X)) / (X.shape[0] * total_variance(U))
     metrics = {k: float(res[k]) for k, _, _ in METRICS if k in res}

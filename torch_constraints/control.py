@@ -54,6 +54,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from .objectives import null_space_projector
+
 __all__ = [
     "VelocityField",
     "as_projection_fn",
@@ -81,23 +83,6 @@ def _check_float(name: str, T: Any) -> Tensor:
 
 def _pinv(A: Tensor, rtol: float | None) -> Tensor:
     return torch.linalg.pinv(A) if rtol is None else torch.linalg.pinv(A, rtol=rtol)
-
-
-def null_space_projector(A: Tensor, rtol: float | None = None) -> Tensor:
-    """Eq. (3): ``N = I - A^+ A``.
-
-    Args:
-        A: ``(..., S, Q)`` constraint matrices (``S = 0`` gives ``N = I``).
-        rtol: relative singular-value cut-off of the pseudo-inverse (default: PyTorch's).
-
-    Returns:
-        ``(..., Q, Q)``.
-    """
-    A = _check_float("A", A)
-    if A.ndim < 2:
-        raise ValueError(f"A must have shape (..., S, Q), got {tuple(A.shape)}")
-    eye = torch.eye(A.shape[-1], dtype=A.dtype, device=A.device)
-    return eye - _pinv(A, rtol) @ A
 
 
 def operational_space_action(

@@ -23,7 +23,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .api import LearnedConstraints, learn_constraints, load
+from .api import learn_constraints
+from .fileformat import load
+from .model import LearnedConstraints
 
 __all__ = ["ConstraintEnsemble", "learn_ensemble", "load_ensemble"]
 

@@ -8,8 +8,9 @@ from typing import Any
 
 import torch
 
-from .api import LearnedConstraints, _as_tensor
+from .checks import as_tensor
 from .metrics import ncpe, nnce, npoe, nppe, nupe
+from .model import LearnedConstraints
 
 __all__ = ["evaluate"]
 
@@ -41,14 +42,14 @@ def evaluate(
     if not isinstance(model, LearnedConstraints):
         raise TypeError(f"model must be a LearnedConstraints, got {type(model).__name__}")
     dt, dev = model.dtype, model.device
-    Xt = model._X(X)  # checked, batched
+    Xt = model.batch_states(X)
     want = Xt.shape[:2]
     out: dict[str, torch.Tensor] = {"rank": model.ranks if model.batched else model.ranks[0]}
 
     def arr(name, v, tail):
         if v is None:
             return None
-        t = _as_tensor(name, v, dt, dev)
+        t = as_tensor(name, v, dt, dev)
         t = t if model.batched else t[None]
         if t.shape[:2] != want or t.shape[2:] != tail:
             shape = tuple(want if model.batched else want[1:]) + tail
@@ -66,17 +67,17 @@ def evaluate(
     if (Nt is None) != (pit is None):
         raise ValueError("NPPE needs both N and pi")
     sq = (lambda t: t) if model.batched else (lambda t: t[0])
-    N_learnt = model._cm.projection(Xt)
+    N_learnt = model.constraint_model.projection(Xt)
     if Nt is not None:
         out["NPPE"] = sq(nppe(Nt, N_learnt, pit, Ut))
-    if pit is not None and model._policy is not None:
-        pi_l = model._policy(Xt)
+    if pit is not None and model.policy_model is not None:
+        pi_l = model.policy_model(Xt)
         out["NUPE"] = sq(nupe(pit, pi_l))
         out["NCPE"] = sq(ncpe(Nt, pit, pi_l))
     if unst is not None:
         out["NPOE"] = sq(npoe(N_learnt, unst, Ut - unst if utst is None else utst, Ut))
-        if model._ns is not None:
-            out["NNCE"] = sq(nnce(unst, model._ns(Xt), Ut))
+        if model.null_space_model is not None:
+            out["NNCE"] = sq(nnce(unst, model.null_space_model(Xt), Ut))
     if log_dir:
         target = model.run_dir if log_dir is True else os.fspath(log_dir)
         if target is None:

@@ -134,7 +134,7 @@ def field_figure(model, X, U, u_ns_true=None, N_true=None, max_points: int = 400
     span = float((x.max(0).values - x.min(0).values).max()) or 1.0
     sc = 0.05 * span / float(U.norm(dim=-1).max().clamp_min(1e-300))
     ax.quiver(x[:, 0], x[:, 1], sc * U[:, 0], sc * U[:, 1], color="0.7", label="u", **kw)
-    if model._ns is not None:
+    if model.null_space_model is not None:
         uns = model.null_space_component(X).cpu()
         ax.quiver(
             x[:, 0], x[:, 1], sc * uns[:, 0], sc * uns[:, 1], color="tab:red", label="learnt ũ_ns", **kw

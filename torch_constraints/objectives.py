@@ -58,11 +58,28 @@ def row_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:
     return A.transpose(-1, -2) @ linear_solve(G, A)
 
 
-def null_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:
-    """Eq. (3): ``N = I - A^+ A``."""
-    Q = A.shape[-1]
-    eye = torch.eye(Q, dtype=A.dtype, device=A.device)
-    return eye - row_space_projector(A, rcond)
+def null_space_projector(A: Tensor, rtol: float | None = None) -> Tensor:
+    """Eq. (3): ``N = I - A^+ A`` with the Moore–Penrose pseudo-inverse.
+
+    Args:
+        A: ``(..., S, Q)`` constraint matrices (``S = 0`` gives ``N = I``).
+        rtol: relative singular-value cut-off of the pseudo-inverse (default: PyTorch's,
+            ``eps * max(S, Q)``); singular values below ``rtol * sigma_max`` are dropped, so
+            ``N`` is an exact projector at rank-deficient ``A`` too.
+
+    Returns:
+        ``(..., Q, Q)``. The learnt models use the smooth :func:`row_space_projector` instead
+        (differentiable and finite where rows become parallel during a fit).
+    """
+    if not isinstance(A, Tensor):
+        raise TypeError(f"A must be a torch.Tensor, got {type(A).__name__}")
+    if not A.is_floating_point():
+        raise TypeError(f"A must be a real floating-point tensor, got dtype {A.dtype}")
+    if A.ndim < 2:
+        raise ValueError(f"A must have shape (..., S, Q), got {tuple(A.shape)}")
+    eye = torch.eye(A.shape[-1], dtype=A.dtype, device=A.device)
+    pinv = torch.linalg.pinv(A) if rtol is None else torch.linalg.pinv(A, rtol=rtol)
+    return eye - pinv @ A
 
 
 def eq8(U_ns: Tensor, N: Tensor) -> Tensor:

@@ -24,10 +24,9 @@ from torch import Tensor, nn
 
 from ._ops import linear_solve
 from .basis import RBFBasis
+from .choices import POLICY_MODELS, check_choice
 
 __all__ = ["RBFPolicy", "MLPPolicy", "fit_policy", "POLICY_MODELS"]
-
-POLICY_MODELS = ("rbf", "mlp")
 _CHUNK = 16384
 
 
@@ -42,6 +41,10 @@ class RBFPolicy(nn.Module):
     def forward(self, X: Tensor) -> Tensor:
         """``π̃ (B, N, Q)`` at ``X (B, N, P)``."""
         return self.basis(X) @ self.weight
+
+    def select(self, idx: Tensor | slice) -> RBFPolicy:
+        """The problems ``idx`` of the batch (copies)."""
+        return RBFPolicy(self.basis.select(idx), self.weight.detach()[idx].clone())
 
 
 class MLPPolicy(nn.Module):
@@ -73,6 +76,11 @@ class MLPPolicy(nn.Module):
     def forward(self, X: Tensor) -> Tensor:
         """``π~ (B, N, Q)`` at ``X (B, N, P)``."""
         return self.apply_params(X, self.w, self.mean, self.std)
+
+    def select(self, idx: Tensor | slice) -> MLPPolicy:
+        """The problems ``idx`` of the batch (copies)."""
+        params = {k: v.detach()[idx].clone() for k, v in self.w.items()}
+        return MLPPolicy(params, self.mean[idx].clone(), self.std[idx].clone())
 
     @staticmethod
     def apply_params(X: Tensor, p, mean: Tensor, std: Tensor) -> Tensor:
@@ -160,8 +168,7 @@ def fit_policy(
     """Fit π̃ to ``U_ns (B, N, Q)`` through the projections ``Nproj (B, N, Q, Q)`` at ``X (B, N, P)``
     (module docstring). ``ridge``: relative to the mean diagonal of the normal matrix for
     ``"rbf"`` (default 1e-6), the weight-decay weight for ``"mlp"`` (default 1e-6)."""
-    if kind not in POLICY_MODELS:
-        raise ValueError(f"policy must be one of {POLICY_MODELS}, got {kind!r}")
+    check_choice("policy", kind, POLICY_MODELS)
     ridge = 1e-6 if ridge is None else float(ridge)
     if not ridge >= 0:
         raise ValueError(f"policy_ridge must be >= 0, got {ridge}")

@@ -22,6 +22,8 @@ __all__ = [
     "unit_to_angles",
     "complement_unit",
     "last_row",
+    "append_row",
+    "append_unit",
 ]
 
 
@@ -133,3 +135,18 @@ def last_row(rows: Tensor) -> Tensor:
     k = Pp.diagonal(dim1=-2, dim2=-1).contiguous().argmax(-1, keepdim=True)
     v = torch.gather(Pp, -1, k[..., None].expand(*Pp.shape[:-1], 1)).squeeze(-1)
     return v / v.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(v.dtype).tiny)
+
+
+def append_row(prev: Tensor, theta: Tensor) -> Tensor:
+    """Rows ``(B, N, s, R)``: ``prev (B, N, s-1, R)`` and the new unit row of angles ``theta``
+    (eq. 13) inside their orthogonal complement; when that complement is 1-D the row is
+    determined and ``theta`` is ignored."""
+    R = prev.shape[-1]
+    if prev.shape[-2] == R - 1:
+        return torch.cat([prev, last_row(prev)[..., None, :]], dim=-2)
+    return append_unit(prev, angles_to_unit(theta))
+
+
+def append_unit(prev: Tensor, a: Tensor) -> Tensor:
+    """``prev`` and the unit vector ``a`` projected into their orthogonal complement."""
+    return torch.cat([prev, complement_unit(a, prev)[..., None, :]], dim=-2)

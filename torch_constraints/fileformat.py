@@ -1,0 +1,266 @@
+"""The model file format: :func:`save` and :func:`load` of a
+:class:`~torch_constraints.LearnedConstraints`.
+
+A file is a ``torch.save`` of plain tensors and JSON-able values (format name, version, the
+configuration, the two models' tensors, the policy's), read back with
+``torch.load(weights_only=True)`` — loading never runs code from the file — and checked: a
+SHA-256 over the contents, the shapes of the parts, and a prediction at the model's centres.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from .basis import RBFBasis
+from .checks import wrap_features
+from .model import LearnedConstraints
+from .models import ConstraintModel, NullSpaceComponent
+from .policy import MLPPolicy, RBFPolicy
+
+__all__ = ["FORMAT_VERSION", "save", "load", "state"]
+
+FORMAT_VERSION = 1
+_FORMAT_NAME = "torch_constraints.LearnedConstraints"
+
+
+def state(model: LearnedConstraints) -> dict:
+    """Everything needed to rebuild ``model``, as tensors and JSON-able values."""
+    ns_model, cm = model.null_space_model, model.constraint_model
+    ns = None
+    if ns_model is not None:
+        ns = {
+            "centres": ns_model.basis.centres,
+            "width": ns_model.basis.width,
+            "weight": ns_model.weight.detach(),
+            "scale": ns_model.scale,
+        }
+    return {
+        "format": _FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "config": json.dumps(model.config),
+        "batched": model.batched,
+        "has_features": model.algorithm == 1,
+        "ns": ns,
+        "cm": {
+            "centres": cm.basis.centres,
+            "width": cm.basis.width,
+            "weights": [w.detach() for w in cm.weights],
+            "active": cm.active,
+            "row_dim": cm.row_dim,
+        },
+        "eq10": model.eq10 if model.batched else model.eq10[None],
+        "ns_cost": model.ns_cost if model.batched else model.ns_cost[None],
+        "policy": _policy_state(model.policy_model),
+    }
+
+
+def save(model: LearnedConstraints, path: str | os.PathLike) -> None:
+    """Write ``model`` to ``path`` atomically (a temporary file, then a rename: an interrupted
+    save leaves an earlier file intact), with a SHA-256 of the contents. Features (Alg. 1) are
+    code and are not stored: pass them again to :func:`load`."""
+    path = Path(path)
+    st = _to_cpu(state(model))
+    st["sha256"] = _digest(st)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(st, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _policy_state(policy) -> dict | None:
+    """The policy's tensors, or ``None``."""
+    if policy is None:
+        return None
+    if isinstance(policy, RBFPolicy):
+        b = policy.basis
+        return {
+            "kind": "rbf",
+            "centres": b.centres,
+            "width": b.width,
+            "weight": policy.weight.detach(),
+        }
+    params = {k: v.detach() for k, v in policy.w.items()}
+    return {"kind": "mlp", "params": params, "mean": policy.mean, "std": policy.std}
+
+
+def _policy_from_state(st: dict | None):
+    if st is None:
+        return None
+    if st["kind"] == "rbf":
+        return RBFPolicy(RBFBasis(st["centres"], st["width"]), st["weight"])
+    if st["kind"] == "mlp":
+        return MLPPolicy(dict(st["params"]), st["mean"], st["std"])
+    raise KeyError("policy kind")
+
+
+def _to_cpu(obj):
+    if isinstance(obj, Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_to_cpu(v) for v in obj]
+    return obj
+
+
+def load(path: str | os.PathLike, map_location=None, features: Callable | None = None) -> LearnedConstraints:
+    """Load a model written by :meth:`LearnedConstraints.save`.
+
+    Loading never runs code from the file (``torch.load(weights_only=True)``). A truncated,
+    corrupted (SHA-256 of the contents, written by :meth:`LearnedConstraints.save`), foreign or
+    inconsistent file raises ``ValueError`` naming the file; a loaded model has predicted at its
+    own centres. Models learnt with ``features`` (Alg. 1)
+    need the same ``features`` callable again.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no model file at {path}")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # pickle/zip errors of many kinds: one clear message
+        raise ValueError(
+            f"{path} is not a readable torch_constraints model file ({type(e).__name__}: {e})"
+        ) from None
+    if not isinstance(state, dict) or state.get("format") != _FORMAT_NAME:
+        raise ValueError(f"{path} is not a torch_constraints model file")
+    version = state.get("version")
+    if not isinstance(version, int) or version != FORMAT_VERSION:
+        raise ValueError(
+            f"{path} has format version {version!r}; this library reads version {FORMAT_VERSION}"
+        )
+    digest = state.pop("sha256", None)
+    if not isinstance(digest, str):
+        raise ValueError(f"{path} has no checksum: not written by LearnedConstraints.save()")
+    if digest != _digest(state):
+        raise ValueError(f"{path} is corrupted (its checksum does not match its contents)")
+    try:
+        model = _from_state(state, features)
+        _smoke_test(model)
+        return model
+    except ValueError as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"{path}: {e}") from None
+    except KeyError as e:
+        raise ValueError(f"{path} is an incomplete torch_constraints model file (missing {e})") from None
+    except Exception as e:  # a field of another type or shape: one clear message
+        raise ValueError(f"{path} is an inconsistent model file ({type(e).__name__}: {e})") from None
+
+
+def _digest(state: dict) -> str:
+    """SHA-256 over the state's keys, values and tensor bytes (in a fixed order): a changed
+    bit anywhere in a saved model is detected on load."""
+    h = hashlib.sha256()
+
+    def walk(obj):
+        if isinstance(obj, dict):
+            for k in sorted(obj, key=str):
+                h.update(repr(k).encode())
+                walk(obj[k])
+        elif isinstance(obj, (list, tuple)):
+            h.update(f"[{len(obj)}".encode())
+            for v in obj:
+                walk(v)
+        elif isinstance(obj, Tensor):
+            # a clone, not .contiguous(): a size-1 dimension keeps any stride there (a
+            # corrupted file can hold one), which the byte view below refuses
+            t = obj.detach().cpu().clone(memory_format=torch.contiguous_format)
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+        else:
+            h.update(repr(obj).encode())
+
+    walk(state)
+    return h.hexdigest()
+
+
+def _smoke_test(model: LearnedConstraints) -> None:
+    """Predict at the model's own RBF centres: a file whose parts do not fit together fails
+    here, with a clear error, rather than at the user's first prediction."""
+    c = model.constraint_model.basis.centres
+    if c.ndim != 3:
+        raise ValueError(f"constraint centres must have shape (B, M, P), got {tuple(c.shape)}")
+    X = c if model.batched else c[0]
+    if model.algorithm == 1:
+        return  # user code: not run on load
+    outs = [model.projection(X)]
+    if model.null_space_model is not None:
+        outs.append(model.null_space_component(X))
+    if model.policy_model is not None:
+        outs.append(model.policy(X))
+    if not all(bool(torch.isfinite(o).all()) for o in outs):
+        raise ValueError("its predictions are not finite")
+
+
+def _check_shapes(state: dict) -> None:
+    """The parts of a file state fit together: ``(B, M, P)`` centres, ``(B,)`` widths, rows
+    ``(B, M, R - 1)``, ``active (B, S)``, u_ns weights ``(B, M_ns, Q)`` with ``Q = R`` for
+    Alg. 2 (``ValueError`` naming the part)."""
+    c, n = state["cm"], state["ns"]
+    for name, part in (("cm", c), ("ns", n)):
+        if not (isinstance(part, dict) or (name == "ns" and part is None)):
+            raise ValueError(f"its {name!r} entry must be a dict, got {type(part).__name__}")
+    if not isinstance(c["weights"], (list, tuple)):
+        raise ValueError(f"its row weights must be a list, got {type(c['weights']).__name__}")
+    shape = lambda t: tuple(t.shape) if isinstance(t, Tensor) else type(t).__name__  # noqa: E731
+    C = c["centres"]
+    if not isinstance(C, Tensor) or C.ndim != 3:
+        raise ValueError(f"constraint centres must have shape (B, M, P), got {shape(C)}")
+    B, M, P = C.shape
+    R = c["row_dim"]
+    if type(R) is not int or R < 1:  # save() writes a plain int
+        raise ValueError(f"row_dim must be a positive int, got {R!r}")
+    parts = [("constraint width", c["width"], (B,)), ("active", c["active"], (B, len(c["weights"])))]
+    parts += [(f"row {s} weights", W, (B, M, R - 1)) for s, W in enumerate(c["weights"])]
+    if n is not None:
+        W = n["weight"]
+        if not isinstance(W, Tensor) or W.ndim != 3:
+            raise ValueError(f"u_ns weights must have shape (B, M, Q), got {shape(W)}")
+        M_ns, Q = W.shape[1], W.shape[2] if state["has_features"] else R
+        parts += [("u_ns weights", W, (B, M_ns, Q)), ("u_ns centres", n["centres"], (B, M_ns, P))]
+        parts += [("u_ns width", n["width"], (B,)), ("u_ns scale", n["scale"], (B,))]
+    for name, t, want in parts:
+        if not isinstance(t, Tensor) or tuple(t.shape) != want:
+            raise ValueError(f"{name} must have shape {want}, got {shape(t)}")
+
+
+def _from_state(state: dict, features: Callable | None) -> LearnedConstraints:
+    """The model of a checked file state (any error is turned into ``ValueError`` by :func:`load`)."""
+    config = json.loads(state["config"])
+    batched = bool(state["batched"])
+    c = state["cm"]
+    if state["has_features"] and features is None:
+        raise ValueError("it holds an Alg. 1 model: pass its features= to load()")
+    feats = wrap_features(features, batched) if state["has_features"] else None
+    _check_shapes(state)
+    cm = ConstraintModel(
+        RBFBasis(c["centres"], c["width"]),
+        list(c["weights"]),
+        c["active"],
+        int(c["row_dim"]),
+        feats,
+    )
+    ns = None
+    if state["ns"] is not None:
+        n = state["ns"]
+        ns = NullSpaceComponent(RBFBasis(n["centres"], n["width"]), n["weight"], n["scale"])
+    policy = _policy_from_state(state.get("policy"))
+    return LearnedConstraints(ns, cm, batched, config, state["eq10"], state["ns_cost"], features, policy)
+
+
+# ---------------------------------------------------------------------------- learning

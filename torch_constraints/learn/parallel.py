@@ -1,0 +1,132 @@
+"""A batch of independent problems split over threads, and the parts' results joined.
+
+A solve is thousands of small ops; torch's intra-op threads split each op and wait on one
+another, while parts of the batch run whole solves side by side (design notes, "Threads").
+The problems are independent and every random draw is the same for each problem, so each part
+computes what the whole batch computes for its problems: to the bit while every solve fits in
+one chunk of points (:func:`~torch_constraints.solvers.one_chunk`) and parts hold two or more
+problems; to rounding otherwise (other chunks, or torch's single-matrix kernels for a part of
+one).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..models import ConstraintModel, NullSpaceComponent, pad_rows
+from .record import TrainInfo
+
+__all__ = ["SPLIT_MIN_PROBLEMS", "Fit", "n_workers", "run_split", "join_fits"]
+
+#: ``workers="auto"`` splits a batch over threads from this many problems per thread (smaller
+#: batches are many tiny ops, and two Python threads then wait on each other for the GIL)
+SPLIT_MIN_PROBLEMS = 16
+
+
+@dataclass
+class Fit:
+    """One fit's result: the step-1 model (``None`` when ``u_ns`` was given), the constraint
+    model, ``u_ns`` at the training points ``(B, N, Q)`` and what training did."""
+
+    ns: NullSpaceComponent | None
+    constraint: ConstraintModel
+    U_ns: Tensor
+    info: TrainInfo
+
+
+def n_workers(workers: int | str, X: Tensor) -> int:
+    """Threads that share the batch ``X (B, N, P)``: ``workers``, or for ``"auto"`` torch's CPU
+    threads when the batch has at least :data:`SPLIT_MIN_PROBLEMS` problems per thread."""
+    if workers == "auto":
+        n = torch.get_num_threads() if X.device.type == "cpu" else 1
+        n = n if X.shape[0] >= SPLIT_MIN_PROBLEMS * n else 1
+    else:
+        n = int(workers)
+    return max(1, min(n, X.shape[0]))
+
+
+def run_split(part: Callable[[int, Tensor], Fit], B: int, n: int, device) -> Fit:
+    """``part(i, idx)`` on ``n`` consecutive parts ``idx`` of the ``B`` problems, in ``n``
+    threads with ``torch.get_num_threads() // n`` torch threads each (restored after), joined
+    by :func:`join_fits`. An error in a part is re-raised here."""
+    parts = torch.arange(B, device=device).tensor_split(n)
+    out: list = [None] * n
+    errors: list = [None] * n
+
+    def work(i: int, idx: Tensor) -> None:
+        try:
+            out[i] = part(i, idx)
+        except BaseException as e:  # re-raised in the caller's thread
+            errors[i] = e
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, threads // n))
+    try:
+        pool = [threading.Thread(target=work, args=(i, idx), daemon=True) for i, idx in enumerate(parts)]
+        for th in pool:
+            th.start()
+        for th in pool:
+            th.join()
+    finally:
+        torch.set_num_threads(threads)
+    for e in errors:
+        if e is not None:
+            raise e
+    return join_fits(out)
+
+
+def merge_logs(logs: Sequence[list], sizes: Sequence[int]) -> list:
+    """The ``(tag, history (T, B_i, C))`` logs of the parts of a batch as one log over all
+    problems: the k-th entry of a tag in each part is joined (``nan`` where a part has none,
+    or past its iterations and restarts)."""
+    keys: list = []
+    tables = []
+    for log in logs:
+        seen: dict = {}
+        table = {}
+        for tag, hist in log:
+            key = (tag, seen.get(tag, 0))
+            seen[tag] = key[1] + 1
+            table[key] = hist
+            if key not in keys:
+                keys.append(key)
+        tables.append(table)
+    out = []
+    for key in keys:
+        hs = [t.get(key) for t in tables]
+        like = next(h for h in hs if h is not None)
+        T, C = max(h.shape[0] for h in hs if h is not None), max(h.shape[2] for h in hs if h is not None)
+        full = [like.new_full((T, b, C), math.nan) for b in sizes]
+        for f, h in zip(full, hs, strict=True):
+            if h is not None:
+                f[: h.shape[0], :, : h.shape[2]] = h
+        out.append((key[0], torch.cat(full, 1)))
+    return out
+
+
+def join_fits(fits: Sequence[Fit]) -> Fit:
+    """The fits of consecutive parts of a batch as one fit."""
+    ns = None if fits[0].ns is None else NullSpaceComponent.cat([f.ns for f in fits])
+    cm = ConstraintModel.cat([f.constraint for f in fits])
+    S = len(cm.weights)
+    infos = [f.info for f in fits]
+    i0 = infos[0]
+    cat = lambda name: None if getattr(i0, name) is None else torch.cat([getattr(i, name) for i in infos])  # noqa: E731
+    info = TrainInfo(
+        cat("eq10"),
+        cat("ns_cost"),
+        i0.ns_basis,
+        i0.constraint_basis,
+        torch.cat([pad_rows(i.row_kind, S) for i in infos]),
+        merge_logs([i.log for i in infos], [f.constraint.active.shape[0] for f in fits]),
+        cat("choice"),
+        cat("row_ridge"),
+        cat("refined"),
+    )
+    return Fit(ns, cm, torch.cat([f.U_ns for f in fits]), info)

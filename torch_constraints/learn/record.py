@@ -1,0 +1,89 @@
+"""What a fit reports: the :class:`Recorder` its stages write to, and the :class:`TrainInfo`
+it returns.
+
+One recorder is made per fit (per part of a batch split over threads) and passed to every
+stage explicitly: it holds the solver histories for tensorboard and decides which solves show
+progress bars. Nothing about a fit is kept in the long-lived :class:`~torch_constraints.Trainer`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import torch
+from torch import Tensor
+
+__all__ = ["Recorder", "TrainInfo"]
+
+
+@dataclass
+class TrainInfo:
+    """What training did. ``eq10 (B, S_max + 1)``: eq. (10) on the training data after
+    ``0..S_max`` rows (normalised units; ``nan`` past the last row tried); ``ns_cost (B,)`` the
+    final eq. (6); ``ns_basis`` / ``constraint_basis`` the sizes used; ``row_kind (B, S_max)``
+    ``0`` constant, ``1`` state-dependent; ``log`` a list of ``(tag, history)`` with ``history``
+    ``(iterations + 1, B, restarts)`` costs of one solve (row solves recorded when the fit is
+    logged); ``choice (B,)`` the row model (:class:`~torch_constraints.learn.rows.RowModel`:
+    ``0`` constant, ``1`` mixed, ``2`` RBF); ``row_ridge (B,)`` the ridge of each problem's
+    state-dependent rows; ``refined (B,)`` whether ``refine="eq10"`` refitted the problem
+    (``None``: not asked for)."""
+
+    eq10: Tensor
+    ns_cost: Tensor
+    ns_basis: int
+    constraint_basis: int
+    row_kind: Tensor
+    log: list = field(default_factory=list)
+    choice: Tensor | None = None
+    row_ridge: Tensor | None = None
+    refined: Tensor | None = None
+
+
+@dataclass(frozen=True)
+class Recorder:
+    """Where the stages of one fit report.
+
+    Attributes:
+        n_problems: ``B`` of the fit: histories of solves on some problems are padded to it.
+        progress: show tqdm bars (rank steps always; solver iterations where :attr:`final`).
+        final: the fits that make the model (not model selection): their solves show
+            iteration bars and, with :attr:`log`, have their histories recorded.
+        log: the list that collects ``(tag, history)`` of the final row solves, or ``None``.
+    """
+
+    n_problems: int
+    progress: bool = False
+    final: bool = False
+    log: list | None = None
+
+    def selection(self) -> Recorder:
+        """The recorder of model-selection fits: no histories, no iteration bars."""
+        return replace(self, final=False, log=None)
+
+    def finals(self, log: bool) -> Recorder:
+        """The recorder of the fits that make the model (``log``: record their histories)."""
+        return replace(self, final=True, log=[] if log else None)
+
+    def solver_bar(self, label: str) -> str | None:
+        """The description of a solve's iteration bar, or ``None`` for no bar."""
+        return label if self.progress and self.final else None
+
+    def steps(self, n: int, desc: str):
+        """``range(n)``, shown as a bar with ``progress``."""
+        if not self.progress:
+            return range(n)
+        from tqdm.auto import tqdm
+
+        return tqdm(range(n), desc=desc, leave=False)
+
+    def solve(self, tag: str, history: list[Tensor], B: int, C: int, problems: Tensor | None) -> None:
+        """Record a row solve's cost history (``C`` starts of ``B`` problems; ``problems``:
+        their indices in the fit, ``None`` for all) under ``tag``; others get ``nan``."""
+        if self.log is None:
+            return
+        hist = torch.stack(history).view(-1, B, C)
+        if problems is not None:
+            full = hist.new_full((hist.shape[0], self.n_problems, C), math.nan)
+            hist = full.index_copy(1, problems.to(hist.device), hist)
+        self.log.append((tag, hist))

@@ -1,0 +1,158 @@
+"""``refine="eq10"``: a constant constraint and ``u_ns`` refitted jointly by eq. (10), in closed
+form, after the rank is chosen (§III-B's combined objective over both unknowns)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ..basis import RBFBasis, length_unit, normalised_gaussians
+from ..models import ConstraintModel, NullSpaceComponent
+from ..spherical import unit_to_angles
+
+__all__ = ["JointRefit", "REFINE_WIDTHS"]
+
+#: RBF width factors (times the mean distance between centres) the refit chooses among by
+#: leave-one-out eq. (10), for both grid placements where there is a grid. Wide widths make
+#: the normalised basis near-polynomial, which smooth policies want; the toy's sinusoid ~0.4.
+REFINE_WIDTHS = (0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
+
+
+def hat_basis(beta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Orthonormal columns ``Ub (B, N, M)`` of ``beta`` (directions below ``1e-10`` of the
+    largest singular value, ``1.2e-5`` in float32, dropped as zero columns) and the SVD
+    factors ``S, Vh`` for the least-squares weights. The SVD is that of ``R`` in
+    ``beta = Q R`` (Householder: as accurate as an SVD of ``beta``, and faster for these
+    tall matrices)."""
+    Qf, Rf = torch.linalg.qr(beta)
+    Ur, S, Vh = torch.linalg.svd(Rf)
+    keep = S > max(1e-10, 100 * torch.finfo(beta.dtype).eps) * S[:, :1]
+    return (Qf @ Ur) * keep[:, None, :].to(beta.dtype), torch.where(keep, S, torch.inf), Vh
+
+
+def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
+    """Leave-one-out residuals ``(B, N, Q)`` of the least-squares fit of ``U`` on ``beta``:
+    ``r_n / (1 - h_nn)`` (``h`` the hat matrix's diagonal, never formed as ``N x N``); with
+    ``groups`` leave-one-group-out, ``r_g + Ub_g (I - Ub_g^T Ub_g)^-1 Ub_g^T r_g``.
+
+    ``Ub``: the ``Q`` of ``beta = Q R``, untruncated — these residuals only rank candidate
+    bases (the final fit truncates, :func:`hat_basis`)."""
+    Ub = torch.linalg.qr(beta)[0]
+    R = U - Ub @ (Ub.transpose(1, 2) @ U)
+    if groups is None:
+        h = Ub.square().sum(-1)
+        return R / (1 - h).clamp_min(1e-12)[..., None]
+    eye = torch.eye(Ub.shape[-1], dtype=U.dtype, device=U.device)
+    out = R.clone()
+    order = torch.argsort(groups, stable=True)
+    counts = torch.unique_consecutive(groups[order], return_counts=True)[1]
+    for idx in order.to(U.device).split(counts.tolist()):  # one group at a time: O(B M^2)
+        Ug, Rg = Ub[:, idx], R[:, idx]
+        # lstsq, not solve: I - Ub_g^T Ub_g is singular when one group holds all the data
+        corr = torch.linalg.lstsq(eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg).solution
+        out[:, idx] = Rg + Ug @ corr
+    return out
+
+
+@dataclass(frozen=True)
+class JointRefit:
+    """Eq. (10) minimised jointly over ``u_ns`` and a constant ``A`` (options: ``centres`` and
+    ``seed`` as step 1's)."""
+
+    centres: str = "auto"
+    seed: int = 0
+
+    def candidates(self, X: Tensor, M: int) -> Iterator[tuple[RBFBasis, Tensor]]:
+        """The bases the refit chooses among, with their features at ``X``:
+        :data:`REFINE_WIDTHS` times the mean distance between centres, for the grid and the
+        cell-midpoint grid when ``M`` RBFs can form one (``P <= 2``, ``M = k**P``), else for
+        step 1's placement. Yields ``(basis, beta)``."""
+        P = X.shape[-1]
+        grid = P <= 2 and round(M ** (1.0 / P)) ** P == M and self.centres != "kmeans"
+        for c in ("grid", "cells") if grid else (self.centres,):
+            base = RBFBasis.fit(X, M, c, seed=self.seed)
+            # one distance matrix per placement: the widths only rescale it
+            unit = length_unit(base.width)[:, None, None]
+            d2 = torch.cdist(X / unit, base.centres / unit).square()
+            for w in REFINE_WIDTHS:
+                cand = RBFBasis(base.centres, base.width * w)
+                beta = normalised_gaussians(d2, cand.width, unit)
+                yield cand, beta if bool(torch.isfinite(beta).all()) else cand(X)
+
+    def refit(
+        self,
+        X: Tensor,
+        Un: Tensor,
+        Uns: Tensor,
+        ns_model: NullSpaceComponent,
+        cmodel: ConstraintModel,
+        row_kind: Tensor,
+        sub: Tensor | None,
+        groups: Tensor | None,
+    ) -> tuple[NullSpaceComponent, ConstraintModel, Tensor, Tensor]:
+        """The refitted models, ``u_ns`` at the points (normalised units) and which problems
+        were refitted ``(B,)``; the given modules are not changed.
+
+        For a constant projector ``N`` (rank ``Q - S``) and ``u_ns = W^T beta``, eq. (10) is
+        ``sum_n ||N u_n - u_ns,n||^2`` (``N`` is an orthogonal projector and ``A`` its
+        complement), whose minimum over ``W`` is the least-squares fit of ``N u``; what is left,
+        ``tr(N U^T (I - H) U N)`` (``H`` the hat matrix of ``beta``), is smallest for ``N``
+        spanned by the ``Q - S`` eigenvectors of ``C = U^T (I - H) U`` with the smallest
+        eigenvalues — the rows of ``A`` are the other ``S``. The rank stays the one eq. (10)
+        chose in step 3 (the joint minimum falls with every row). Problems whose kept rows are
+        all constant (rank between 1 and ``Q - 1``) are refitted. Per problem, the RBF width
+        and placement (:meth:`candidates`) are the ones whose *leave-one-out* residuals give the
+        lowest sum of those ``Q - S`` eigenvalues (held-out eq. 10; whole ``groups`` left out
+        when given; on the model-selection points ``sub`` when given). Why: with ``u_ns`` from
+        eq. (6), the row follows eq. (6)'s weakly determined rotation of the whole ``u_ns``
+        field (design notes, "Joint refit").
+        """
+        B, N, Q = Un.shape
+        rank = cmodel.active.sum(1)
+        todo = (row_kind == 0).all(1) & (rank >= 1) & (rank < Q)  # all() of no rows is True
+        if not bool(todo.any()):
+            return ns_model, cmodel, Uns, todo
+        M = ns_model.basis.num_basis
+        Xs, Us = (X, Un) if sub is None else (X[:, sub], Un[:, sub])
+        groups = groups if sub is None or groups is None else groups[sub.cpu()]
+        k = (Q - rank)[:, None]  # null-space dimension per problem
+        low = torch.arange(Q, device=Un.device)[None] < k  # the k smallest eigenvalues
+        cands, scores = [], []
+        for cand, beta_s in self.candidates(Xs, M):
+            R = loo_residuals(beta_s, Us, groups)
+            ev = torch.linalg.eigvalsh(R.transpose(1, 2) @ R)
+            cands.append(cand)
+            scores.append(torch.nan_to_num((ev * low).sum(-1), nan=math.inf))
+        pick = torch.stack(scores).argmin(0)  # per problem; ties: the first candidate
+        ar = torch.arange(B, device=Un.device)
+        best_basis = RBFBasis(
+            torch.stack([c.centres for c in cands])[pick, ar], torch.stack([c.width for c in cands])[pick, ar]
+        )
+        # The chosen basis (placed on the selection points, as step 1's) fitted on all points.
+        beta = best_basis(X)
+        Ub, S, Vh = hat_basis(beta)
+        R = Un - Ub @ (Ub.transpose(1, 2) @ Un)
+        C = R.transpose(1, 2) @ R
+        vecs = torch.linalg.eigh(C)[1]  # ascending eigenvalues
+        Vn = vecs * low[:, None, :].to(Un.dtype)
+        Nproj = Vn @ Vn.transpose(1, 2)  # (B, Q, Q)
+        # u_ns: the least-squares fit of N u on beta, W = V S^-1 Ub^T (U N).
+        W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un @ Nproj)) / S[..., None])
+        t = todo[:, None, None]
+        old = ns_model.basis
+        basis = RBFBasis(
+            torch.where(t, best_basis.centres, old.centres), torch.where(todo, best_basis.width, old.width)
+        )
+        new_ns = NullSpaceComponent(basis, torch.where(t, W, ns_model.weight.detach()), ns_model.scale)
+        # rows: the eigenvectors of the S largest eigenvalues, largest first (constant angles:
+        # the normalised basis sums to one)
+        rows = []
+        for s, Ws in enumerate(cmodel.weights):
+            theta = unit_to_angles(vecs[:, :, Q - 1 - s])[:, None, :].expand_as(Ws)
+            rows.append(torch.where(t & (rank > s)[:, None, None], theta, Ws.detach()))
+        new_cm = ConstraintModel(cmodel.basis, rows, cmodel.active, cmodel.row_dim, cmodel.features)
+        return new_ns, new_cm, torch.where(t, beta @ W, Uns), todo
