@@ -1,21 +1,23 @@
-"""The tutorial notebooks (``notebooks/0*.ipynb``) execute without error.
+"""The tutorial notebooks (``notebooks/0*.ipynb``) match their sources and execute without error.
 
-Each notebook is copied to ``tmp_path`` with its outputs cleared and executed there by
-``nbclient`` in a fresh kernel whose working directory is ``notebooks/`` (the notebooks use
-relative paths such as ``../urdf/planar_3link.urdf`` and write into ``notebooks/runs/``, which git
-ignores), with one torch thread (``OMP_NUM_THREADS=1``). The committed notebooks are also checked
-against their generator ``notebooks/_build.py`` and for stored outputs. Execution times are printed
-(``pytest -s`` or ``-rA``); each notebook is meant to run in under 60 s on a 2-core CPU.
+The source of each notebook is ``notebooks/NN_name.py`` in jupytext's percent format, paired with
+the committed ``NN_name.ipynb``; ``python notebooks/build.py`` writes and executes the notebooks.
+The committed notebooks are checked against their sources (cell types and sources) and for stored
+outputs. Each notebook is then copied to ``tmp_path`` with its outputs cleared and executed there by
+``nbclient`` in a fresh kernel whose working directory is ``notebooks/`` (the notebooks use relative
+paths such as ``../urdf/planar_3link.urdf`` and write into ``notebooks/runs/``, which git ignores),
+with one torch thread (``OMP_NUM_THREADS=1``). Execution times are printed (``pytest -s`` or
+``-rA``); each notebook is meant to run in under 60 s on a 2-core CPU.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import time
 from pathlib import Path
 
 import pytest
 
+jupytext = pytest.importorskip("jupytext")
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 pytest.importorskip("ipykernel")
@@ -26,25 +28,19 @@ NAMES = ("01_quickstart_toy", "02_three_link_arm", "03_ar10_hand", "04_your_own_
 CELL_TIMEOUT = 240
 
 
-def _load_builder():
-    spec = importlib.util.spec_from_file_location("_nb_build", NB_DIR / "_build.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_the_four_notebooks_exist():
-    found = sorted(p.stem for p in NB_DIR.glob("[0-9][0-9]_*.ipynb"))
-    assert found == list(NAMES)
+def test_the_four_notebooks_and_their_sources_exist():
+    assert sorted(p.stem for p in NB_DIR.glob("[0-9][0-9]_*.ipynb")) == list(NAMES)
+    assert sorted(p.stem for p in NB_DIR.glob("[0-9][0-9]_*.py")) == list(NAMES)
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_committed_notebook_matches_builder_and_has_outputs(name):
+def test_committed_notebook_matches_source_and_has_outputs(name):
     nb = nbformat.read(NB_DIR / f"{name}.ipynb", as_version=4)
     nbformat.validate(nb)
-    cells = _load_builder().NOTEBOOKS[name]
-    assert [(c.cell_type, c.source) for c in nb.cells] == [(c.cell_type, c.source) for c in cells], (
-        f"{name}.ipynb differs from notebooks/_build.py: run `python notebooks/_build.py {name[:2]}`"
+    source = jupytext.read(NB_DIR / f"{name}.py")
+    assert source.metadata["jupytext"]["formats"] == "ipynb,py:percent"
+    assert [(c.cell_type, c.source) for c in nb.cells] == [(c.cell_type, c.source) for c in source.cells], (
+        f"{name}.ipynb differs from notebooks/{name}.py: run `python notebooks/build.py {name[:2]}`"
     )
     code = [c for c in nb.cells if c.cell_type == "code"]
     assert all(c.execution_count is not None for c in code), f"{name}.ipynb is not fully executed"
