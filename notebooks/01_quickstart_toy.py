@@ -100,7 +100,9 @@ nppe_fn = tc.nppe(test.N, N_learnt, test.pi, test.U)
 sigma2 = (test.U - test.U.mean(0)).square().sum(-1).mean()  # total variance of U
 err = (test.N - N_learnt) @ test.pi.unsqueeze(-1)
 nppe_manual = err.square().sum((-2, -1)).mean() / sigma2
-print(f"tc.evaluate {float(errs['NPPE']):.6e}\ntc.nppe     {float(nppe_fn):.6e}\nby hand     {float(nppe_manual):.6e}")
+print(f"tc.evaluate {float(errs['NPPE']):.6e}")
+print(f"tc.nppe     {float(nppe_fn):.6e}")
+print(f"by hand     {float(nppe_manual):.6e}")
 
 # %% [markdown]
 # ## Learnt vs true
@@ -121,18 +123,37 @@ fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9, 4), gridspec_kw={"width_ratios":
 kw = dict(angles="xy", scale_units="xy", scale=4)
 ax.quiver(X[:, 0], X[:, 1], U[:, 0], U[:, 1], color="0.7", width=0.004, label="observed u", **kw)
 ax.quiver(X[:, 0], X[:, 1], u_true[:, 0], u_true[:, 1], color="k", width=0.007, label="true $u_{ns}$", **kw)
-ax.quiver(X[:, 0], X[:, 1], u_ns[:, 0], u_ns[:, 1], color="tab:red", width=0.0025, label="learnt $\\tilde u_{ns}$", **kw)
+ax.quiver(
+    X[:, 0],
+    X[:, 1],
+    u_ns[:, 0],
+    u_ns[:, 1],
+    color="tab:red",
+    width=0.0025,
+    label="learnt $\\tilde u_{ns}$",
+    **kw,
+)
 for v, c, lab in ((a_true, "k", "true a"), (a_learnt, "tab:red", "learnt row of $\\tilde A$")):
-    ax.plot([-1.3 * v[0], 1.3 * v[0]], [-1.3 * v[1], 1.3 * v[1]], c, lw=2, ls="--" if c == "k" else ":", label=lab)
-ax.set(aspect="equal", xlim=(-1.3, 1.3), ylim=(-1.3, 1.3), xlabel="$x_1$", ylabel="$x_2$",
-       title="test points: $u$, $u_{ns}$ and the constraint direction")
+    ax.plot(
+        [-1.3 * v[0], 1.3 * v[0]], [-1.3 * v[1], 1.3 * v[1]], c, lw=2, ls="--" if c == "k" else ":", label=lab
+    )
+ax.set(
+    aspect="equal",
+    xlim=(-1.3, 1.3),
+    ylim=(-1.3, 1.3),
+    xlabel="$x_1$",
+    ylabel="$x_2$",
+    title="test points: $u$, $u_{ns}$ and the constraint direction",
+)
 ax.legend(fontsize=7, loc="lower left")
 
 e10 = model.eq10  # eq. (10) after 0, 1, 2 rows (training data, normalised units)
 rows = torch.arange(len(e10))
 ax2.semilogy(rows, e10, "o-")
 ax2.semilogy([model.rank], [e10[model.rank]], "s", ms=14, mfc="none", color="tab:red", label="kept rank")
-ax2.set(xticks=rows.tolist(), xlabel="rows s of $\\tilde A$", ylabel="eq. (10)", title="rank selection (§III-C)")
+ax2.set(
+    xticks=rows.tolist(), xlabel="rows s of $\\tilde A$", ylabel="eq. (10)", title="rank selection (§III-C)"
+)
 ax2.legend()
 fig.tight_layout()
 print("eq. (10) after 0, 1, 2 rows:", e10)
@@ -185,8 +206,10 @@ for name, kw in (("default row search", {}), ("state_dependent=False", {"state_d
     m = tc.learn_constraints(batch.X, batch.U, null_space_component=U_ns, **kw)
     secs = time.perf_counter() - t0
     v = tc.evaluate(m, batch_test.X, batch_test.U, N=batch_test.N, pi=batch_test.pi)["NPPE"] * 100
-    print(f"{name:22s} rows in {secs:.3f} s, rank 1: {(m.ranks == 1).double().mean():.0%}, "
-          f"NPPE ×10⁻² {v.mean():.2e} ± {v.std():.2e} ({v.median():.2e})")
+    print(
+        f"{name:22s} rows in {secs:.3f} s, rank 1: {(m.ranks == 1).double().mean():.0%}, "
+        f"NPPE ×10⁻² {v.mean():.2e} ± {v.std():.2e} ({v.median():.2e})"
+    )
 
 # %% [markdown]
 # ## The sinusoidal policy: a joint refit by eq. (10)
@@ -208,8 +231,10 @@ for refine in ("none", "eq10"):
     m = tc.learn_constraints(sin.X, sin.U, refine=refine)
     secs = time.perf_counter() - t0
     v = tc.evaluate(m, sin_test.X, sin_test.U, N=sin_test.N, pi=sin_test.pi)["NPPE"] * 100
-    print(f"refine={refine!r:7s} {secs:.1f} s, rank 1: {(m.ranks == 1).double().mean():.0%}, "
-          f"NPPE ×10⁻² median {v.median():.3g} (mean {v.mean():.3g}; paper 0.011 ± 0.017)")
+    print(
+        f"refine={refine!r:7s} {secs:.1f} s, rank 1: {(m.ranks == 1).double().mean():.0%}, "
+        f"NPPE ×10⁻² median {v.median():.3g} (mean {v.mean():.3g}; paper 0.011 ± 0.017)"
+    )
 print("refitted problems:", int(m.train_info.refined.sum()), "of", len(m))
 
 # %% [markdown]

@@ -69,8 +69,13 @@ print("r = (x, z, ψ):\n", r)
 print("J at q[0]:\n", J[0])
 
 h = 1e-6
-J_fd = torch.stack([(chain.planar_task(q + h * e)[0] - chain.planar_task(q - h * e)[0]) / (2 * h)
-                    for e in torch.eye(3, dtype=torch.float64)], dim=-1)
+J_fd = torch.stack(
+    [
+        (chain.planar_task(q + h * e)[0] - chain.planar_task(q - h * e)[0]) / (2 * h)
+        for e in torch.eye(3, dtype=torch.float64)
+    ],
+    dim=-1,
+)
 print(f"max |J - finite differences| = {(J - J_fd).abs().max():.1e}")
 
 # %% [markdown]
@@ -99,16 +104,26 @@ print(f"max |A u - b|        = {(train.A @ train.U.unsqueeze(-1) - train.b.unsqu
 # trajectory look alike). For learn λ, `features` gives the candidate rows $\Phi(q)$: here the
 # task Jacobian, rows $x, z, \psi$, and the learnt constraint is $\tilde A = \tilde\Lambda\,\Phi$.
 
+
 # %%
 def phi(X):  # candidate rows: the task Jacobian (N, 3, 3), rows x, z, ψ
     return arm.task(X)[1]
 
+
 t0 = time.perf_counter()
-model_a = tc.learn_constraints(train.X, train.U, ns_basis=40, constraint_basis=16,
-                               centres="kmeans", groups=train.traj)
+model_a = tc.learn_constraints(
+    train.X, train.U, ns_basis=40, constraint_basis=16, centres="kmeans", groups=train.traj
+)
 t1 = time.perf_counter()
-model_l = tc.learn_constraints(train.X, train.U, features=phi, constraint_basis=16, centres="kmeans",
-                               groups=train.traj, null_space_component=model_a.null_space_component(train.X))
+model_l = tc.learn_constraints(
+    train.X,
+    train.U,
+    features=phi,
+    constraint_basis=16,
+    centres="kmeans",
+    groups=train.traj,
+    null_space_component=model_a.null_space_component(train.X),
+)
 t2 = time.perf_counter()
 print(f"learn a: {model_a} ({t1 - t0:.1f} s, steps 1-3)")
 print(f"learn λ: {model_l} ({t2 - t1:.1f} s, steps 2-3)")
@@ -133,8 +148,11 @@ print(f"weight on ψ (norm of the third column): {Lam[:, 2].norm():.1e}")
 # %%
 for name, m in (("learn a", model_a), ("learn λ", model_l)):
     e = tc.evaluate(m, test.X, test.U, N=test.N, pi=test.pi, u_ns=test.u_ns)
-    print(f"{name}: rank {int(e['rank'])}, " + ", ".join(
-        f"{k} {100 * float(v):.3g}" for k, v in e.items() if k != "rank") + "  (×10⁻²)")
+    print(
+        f"{name}: rank {int(e['rank'])}, "
+        + ", ".join(f"{k} {100 * float(v):.3g}" for k, v in e.items() if k != "rank")
+        + "  (×10⁻²)"
+    )
 
 # %% [markdown]
 # ## A new task in the learnt task space (Fig. 5)
@@ -155,15 +173,21 @@ nan = math.nan
 targets = torch.tensor([[1.0, 0.0, nan], [-1.0, 2.0, nan]], dtype=torch.float64)  # r*, r′
 start = train.q_traj[0, 0].expand(2, 3)
 policies = {
-    "true": control.selection_policy(selection_rows("xz"), arm.task, targets, arm.gain, arm.null_space_policy),
+    "true": control.selection_policy(
+        selection_rows("xz"), arm.task, targets, arm.gain, arm.null_space_policy
+    ),
     "learn a": control.projected_policy(model_a, arm.task, targets, arm.gain, arm.null_space_policy),
     "learn λ": control.selection_policy(model_l, arm.task, targets, arm.gain, arm.null_space_policy),
 }
 traj = {k: control.rollout(start, p, 50, arm.dt) for k, p in policies.items()}  # (2, 51, 3) each
 
 links = KinematicChain(URDF, ["link1", "link2", "link3", "end_effector"])
+
+
 def joints_xz(q):  # (T, 51, 3) -> (T, 51, 4, 2): shoulder, elbow, wrist, end effector in (x, z)
     return links.transforms(q.reshape(-1, 3))[..., :3, 3][..., [0, 2]].reshape(*q.shape[:2], 4, 2)
+
+
 pts = {k: joints_xz(v) for k, v in traj.items()}
 
 criterion = 0.02 * 2.5  # 2 % of the arm's reach
@@ -185,8 +209,14 @@ for j, ax in enumerate(axes):
         ax.plot(P[:, -1, 0], P[:, -1, 1], ls, color=c, lw=1.5)
         ax.plot(P[-1, :, 0], P[-1, :, 1], ls, marker="o", color=c, lw=2, ms=3, label=f"{k} (final)")
     ax.plot(targets[j, 0], targets[j, 1], "*", color="tab:green", ms=14, label="target")
-    ax.set(aspect="equal", xlim=(-2.1, 2.1), ylim=(-1.3, 2.6), xlabel="x", ylabel="z",
-           title=("training-type target r* = (1, 0)" if j == 0 else "unseen target r′ = (−1, 2)"))
+    ax.set(
+        aspect="equal",
+        xlim=(-2.1, 2.1),
+        ylim=(-1.3, 2.6),
+        xlabel="x",
+        ylabel="z",
+        title=("training-type target r* = (1, 0)" if j == 0 else "unseen target r′ = (−1, 2)"),
+    )
     ax.grid(alpha=0.3)
 axes[0].legend(fontsize=7, loc="lower left")
 fig.tight_layout()
@@ -206,8 +236,12 @@ fig.tight_layout()
 
 # %%
 for k in ("true", "learn a", "learn λ"):
-    dist = torch.cdist(traj[k][1], train.X).min(dim=1).values  # joint-space distance to the nearest training state
-    print(f"{k:8s} r′ rollout: final state {dist[-1]:.3f} rad from the nearest training state (max {dist.max():.3f})")
+    # joint-space distance to the nearest training state
+    dist = torch.cdist(traj[k][1], train.X).min(dim=1).values
+    print(
+        f"{k:8s} r′ rollout: final state {dist[-1]:.3f} rad from the nearest training state "
+        f"(max {dist.max():.3f})"
+    )
 gap = torch.cdist(train.X, train.X).fill_diagonal_(float("inf")).min(dim=1).values.median()
 print(f"(median distance between neighbouring training states: {gap:.3f} rad)")
 
@@ -223,17 +257,22 @@ print(f"(median distance between neighbouring training states: {gap:.3f} rad)")
 # angle between their null directions): large where the data say little.
 
 # %%
-ens = tc.learn_ensemble(train.X, train.U, members=4, ns_basis=40, constraint_basis=16,
-                        centres="kmeans", groups=train.traj)
+ens = tc.learn_ensemble(
+    train.X, train.U, members=4, ns_basis=40, constraint_basis=16, centres="kmeans", groups=train.traj
+)
 print(ens)
 runs = {f"seed {s}": m for s, m in enumerate(ens.members)} | {"ensemble": ens}
 print("end-effector distance to the true rollout at the end (r*, r′):")
 for k, m in runs.items():
     pol = control.projected_policy(m, arm.task, targets, arm.gain, arm.null_space_policy)
-    d = (joints_xz(control.rollout(start, pol, 50, arm.dt))[..., -1, :] - pts["true"][..., -1, :]).norm(dim=-1)
+    d = (joints_xz(control.rollout(start, pol, 50, arm.dt))[..., -1, :] - pts["true"][..., -1, :]).norm(
+        dim=-1
+    )
     print(f"  {k:9s} {d[0, -1]:.4f}  {d[1, -1]:.4f}")
-print(f"spread on the training states: median {ens.spread(train.X).median():.3f}; "
-      f"on the true r′ path: max {ens.spread(traj['true'][1]).max():.3f}")
+print(
+    f"spread on the training states: median {ens.spread(train.X).median():.3f}; "
+    f"on the true r′ path: max {ens.spread(traj['true'][1]).max():.3f}"
+)
 
 # %% [markdown]
 # Here seed 0 — the learn a model above — misses $r'$ by far more than 2 % of the reach, the
@@ -290,17 +329,25 @@ for k, P in pts_pi.items():
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
 p0 = pts["true"][1, 0]
-for ax, k in zip(axes, policies_pi):
+for ax, k in zip(axes, policies_pi, strict=True):
     ax.plot(p0[:, 0], p0[:, 1], "-o", color="0.7", lw=4, ms=4, label="start")
-    curves = (("true A, N, π (final)", pts["true"], "k", "-"),
-              (f"{k}, true π", pts[k], "tab:blue", ":"),
-              (f"{k} + π̃ (all learnt)", pts_pi[k], "tab:red", "--"))
+    curves = (
+        ("true A, N, π (final)", pts["true"], "k", "-"),
+        (f"{k}, true π", pts[k], "tab:blue", ":"),
+        (f"{k} + π̃ (all learnt)", pts_pi[k], "tab:red", "--"),
+    )
     for lab, P, c, ls in curves:
         ax.plot(P[1, :, -1, 0], P[1, :, -1, 1], ls, color=c, lw=1.5)
         ax.plot(P[1, -1, :, 0], P[1, -1, :, 1], ls, marker="o", color=c, lw=2, ms=3, label=lab)
     ax.plot(targets[1, 0], targets[1, 1], "*", color="tab:green", ms=14, label="target r′")
-    ax.set(aspect="equal", xlim=(-2.1, 2.1), ylim=(-1.3, 2.6), xlabel="x", ylabel="z",
-           title=f"unseen target r′ = (−1, 2): {k} + π̃")
+    ax.set(
+        aspect="equal",
+        xlim=(-2.1, 2.1),
+        ylim=(-1.3, 2.6),
+        xlabel="x",
+        ylabel="z",
+        title=f"unseen target r′ = (−1, 2): {k} + π̃",
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="lower left")
 fig.tight_layout()

@@ -76,8 +76,9 @@ test = hand.generate(n_traj=40, n_steps=50, seed=1)
 print(f"train X {tuple(train.X.shape)}, gains {train.gain.min():.2f} .. {train.gain.max():.2f}")
 
 t0 = time.perf_counter()
-model = tc.learn_constraints(train.X, train.U, ns_basis=30, constraint_basis=16,
-                             centres="kmeans", groups=train.traj)
+model = tc.learn_constraints(
+    train.X, train.U, ns_basis=30, constraint_basis=16, centres="kmeans", groups=train.traj
+)
 print(f"{model} in {time.perf_counter() - t0:.1f} s")
 print("eq. (10) after 0..4 rows:", model.eq10)
 
@@ -124,19 +125,39 @@ to_button = (tips["learnt"][:, -1, :3] - button).norm(dim=-1) * 1e3
 gap = (tips["learnt"][..., :3] - tips["true"][..., :3]).norm(dim=-1).max(dim=1).values * 1e3
 middle = (tips["learnt"][:, -1, 3:] - comfort).norm(dim=-1) * 1e3
 print(f"thumb tip to ▲ at the end (mm): median {to_button.median():.2e}, max {to_button.max():.2e}")
-print(f"thumb-tip gap learnt vs true rollout, max over the path (mm): median {gap.median():.2e}, max {gap.max():.2e}")
-print(f"middle tip to its comfort position at the end (mm): median {middle.median():.2f}, max {middle.max():.2f}")
+print(
+    "thumb-tip gap learnt vs true rollout, max over the path (mm): "
+    f"median {gap.median():.2e}, max {gap.max():.2e}"
+)
+print(
+    "middle tip to its comfort position at the end (mm): "
+    f"median {middle.median():.2f}, max {middle.max():.2f}"
+)
 print(f"within 2 mm of ▲: {(to_button <= 2).double().mean():.0%} of {len(q0)} rollouts")
 
 # %%
 fingers = ("index", "middle", "ring", "little")
-thumb = ["wrist", "thumb_mount", "thumb_base", "thumb_metacarpal", "thumb_flex_mount", "thumb_distal", "thumb_tip"]
-finger = lambda f: ["palm", f"{f}_proximal", f"{f}_intermediate", f"{f}_distal", f"{f}_tip"]
+thumb = [
+    "wrist",
+    "thumb_mount",
+    "thumb_base",
+    "thumb_metacarpal",
+    "thumb_flex_mount",
+    "thumb_distal",
+    "thumb_tip",
+]
+
+
+def finger(f):
+    return ["palm", f"{f}_proximal", f"{f}_intermediate", f"{f}_distal", f"{f}_tip"]
+
+
 lines = [thumb, ["wrist", "palm"], finger("middle")] + [finger(f) for f in fingers if f != "middle"]
 names = list(dict.fromkeys(sum(lines, [])))
 qc = hand.q_comfort  # other fingers (not in q) drawn at the middle finger's comfort posture
 fixed = {f"{f}_{j}": float(qc[2 + k]) for f in fingers if f != "middle" for k, j in enumerate(("mcp", "pip"))}
 draw = KinematicChain(DEFAULT_URDF, names, joints=list(JOINTS), q_fixed=fixed)
+
 
 def hand_lines(ax, q, axes, color, ls="-", others=True):
     P = draw.transforms(q)[0, :, :3, 3] * 1e3
@@ -144,9 +165,11 @@ def hand_lines(ax, q, axes, color, ls="-", others=True):
         p = P[[names.index(n) for n in line]][:, axes]
         ax.plot(p[:, 0], p[:, 1], ls, marker="o", ms=2, lw=2 if k < 3 else 1, color=color if k < 3 else "0.8")
 
+
 r = hand.remote
 face = ((r.x[0], r.z[0]), r.x[1] - r.x[0], r.z[1] - r.z[0])  # the remote, face and side view
 side = ((r.z[0], r.face_y), r.z[1] - r.z[0], r.thickness)
+
 
 def hand_views(learnt, title):
     # Face and side views: the remote, its buttons, the start posture of rollout 0 and its
@@ -164,16 +187,25 @@ def hand_views(learnt, title):
         yield ax, (a, b)
         ax.set(aspect="equal", title=f"{view} view: {title}")
         ax.grid(alpha=0.3)
-    axes[0].set(xlabel="x (mm, across the palm)", ylabel="z (mm, along the fingers)", xlim=(-100, 35), ylim=(-5, 235))
+    axes[0].set(
+        xlabel="x (mm, across the palm)", ylabel="z (mm, along the fingers)", xlim=(-100, 35), ylim=(-5, 235)
+    )
     axes[1].set(xlabel="z (mm)", ylabel="y (mm, palm normal)", xlim=(-5, 235), ylim=(100, -8))
     axes[0].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
 
+
 for ax, (a, b) in hand_views("learnt", "press ▲ (orange); ▼ blue"):
     for i in range(8):  # thumb-tip paths of 8 rollouts
         for k, c, ls in (("true", "k", "-"), ("learnt", "tab:red", "--")):
-            ax.plot(tips[k][i, :, a] * 1e3, tips[k][i, :, b] * 1e3, ls, color=c, lw=1,
-                    label=f"thumb tip, {k}" if i == 0 else None)
+            ax.plot(
+                tips[k][i, :, a] * 1e3,
+                tips[k][i, :, b] * 1e3,
+                ls,
+                color=c,
+                lw=1,
+                label=f"thumb tip, {k}" if i == 0 else None,
+            )
 
 # %% [markdown]
 # Grey: the start posture of rollout 0; black / red dashed: the thumb and middle finger at the
@@ -202,22 +234,26 @@ for ax, (a, b) in hand_views("learnt", "press ▲ (orange); ▼ blue"):
 t0 = time.perf_counter()
 model.fit_policy(train.X, policy="rbf", policy_basis=16, centres="kmeans")
 e = tc.evaluate(model, test.X, test.U, N=test.N, pi=test.pi)
-print(f"π̃ fitted in {time.perf_counter() - t0:.2f} s;  NCPE {100 * float(e['NCPE']):.3g}, "
-      f"NUPE {100 * float(e['NUPE']):.3g}  (×10⁻²)")
+print(
+    f"π̃ fitted in {time.perf_counter() - t0:.2f} s;  NCPE {100 * float(e['NCPE']):.3g}, "
+    f"NUPE {100 * float(e['NUPE']):.3g}  (×10⁻²)"
+)
 pi_ns = (test.N @ test.pi.unsqueeze(-1)).squeeze(-1)  # Nπ: exact in the null space, 0 along A
 print(f"for reference, π̃ = Nπ: NCPE 0, NUPE {100 * float(tc.nupe(test.pi, pi_ns)):.3g}  (×10⁻²)")
 
 pol = control.projected_policy(model, hand.task, target, 2.0, model.policy)
 roll["learnt + π̃"] = control.rollout(q0, pol, 100, hand.dt)
 tips["learnt + π̃"] = hand.chain.position(roll["learnt + π̃"].reshape(-1, 4)).reshape(len(q0), -1, 6)
+
+
 def end_gap(k, sl):  # (40,) distances at the end, mm
     return (tips[k][:, -1, sl] - tips["true"][:, -1, sl]).norm(dim=-1) * 1e3
+
 
 print("distance to the true-everything rollout at the end (mm), learnt π̃ (with the true π):")
 for part, sl in (("thumb tip", slice(0, 3)), ("middle tip", slice(3, 6))):
     d, d0 = end_gap("learnt + π̃", sl), end_gap("learnt", sl)
-    print(f"  {part:10s} median {d.median():.2e} ({d0.median():.2e}), "
-          f"max {d.max():.2e} ({d0.max():.2e})")
+    print(f"  {part:10s} median {d.median():.2e} ({d0.median():.2e}), max {d.max():.2e} ({d0.max():.2e})")
 
 # %%
 for ax, (a, b) in hand_views("learnt + π̃", "press ▲ with π̃ learnt too"):

@@ -25,7 +25,6 @@
 # Everything is written to `notebooks/runs/` (ignored by git).
 
 # %%
-import math
 import time
 
 import matplotlib.pyplot as plt
@@ -65,8 +64,15 @@ rec = arm.generate("xpsi", n_traj=15, n_steps=50, seed=0)
 tc.io.write_csv(WORK / "data.csv", rec.X, rec.U, groups=rec.traj)
 
 ref = arm.generate("xpsi", n_traj=15, n_steps=50, seed=1)
-np.savez(WORK / "test.npz", X=ref.X.numpy(), U=ref.U.numpy(), N=ref.N.numpy(),
-         pi=ref.pi.numpy(), u_ns=ref.u_ns.numpy(), u_ts=ref.u_ts.numpy())
+np.savez(
+    WORK / "test.npz",
+    X=ref.X.numpy(),
+    U=ref.U.numpy(),
+    N=ref.N.numpy(),
+    pi=ref.pi.numpy(),
+    u_ns=ref.u_ns.numpy(),
+    u_ts=ref.u_ts.numpy(),
+)
 
 print("".join((WORK / "data.csv").open().readlines()[:3]))
 
@@ -84,8 +90,17 @@ print(f"X {data.X.shape}, U {data.U.shape}, groups {np.unique(data.groups).size}
 
 shutil.rmtree(WORK / "own_data", ignore_errors=True)
 t0 = time.perf_counter()
-model = tc.learn_constraints(data.X, data.U, groups=data.groups, ns_basis=30, constraint_basis=16,
-                             centres="kmeans", log_dir=WORK, run_name="own_data", progress=False)
+model = tc.learn_constraints(
+    data.X,
+    data.U,
+    groups=data.groups,
+    ns_basis=30,
+    constraint_basis=16,
+    centres="kmeans",
+    log_dir=WORK,
+    run_name="own_data",
+    progress=False,
+)
 print(f"{model} in {time.perf_counter() - t0:.1f} s; run folder: {model.run_dir}")
 
 # %% [markdown]
@@ -97,7 +112,9 @@ print(f"{model} in {time.perf_counter() - t0:.1f} s; run folder: {model.run_dir}
 print("eq. (10) after 0..3 rows:", model.eq10)
 test = tc.read_recording(WORK / "test.npz")
 errs = tc.evaluate(model, test.X, test.U, **test.truth, log_dir=True)  # N=, pi=, u_ns=, u_ts=
-print(f"rank {int(errs['rank'])}, " + ", ".join(f"{k} {float(v):.3e}" for k, v in errs.items() if k != "rank"))
+print(
+    f"rank {int(errs['rank'])}, " + ", ".join(f"{k} {float(v):.3e}" for k, v in errs.items() if k != "rank")
+)
 
 # %% [markdown]
 # ## Tensorboard
@@ -122,16 +139,25 @@ ea = EventAccumulator(model.run_dir, size_guidance={"scalars": 0, "images": 0})
 ea.Reload()
 tags = ea.Tags()
 print(f"{len(tags['scalars'])} scalar tags, e.g.:")
-for t in [t for t in tags["scalars"] if not t.startswith("rows/")] + [t for t in tags["scalars"] if t.startswith("rows/")][:3]:
+for t in [t for t in tags["scalars"] if not t.startswith("rows/")] + [
+    t for t in tags["scalars"] if t.startswith("rows/")
+][:3]:
     print("  ", t)
 print("images:", tags["images"], "(shown below)")
 print("rank/eq10:", [f"{e.value:.3g}" for e in ea.Scalars("rank/eq10")])
-print("rank/chosen:", ea.Scalars("rank/chosen")[0].value, "  eval/NPPE:", f"{ea.Scalars('eval/NPPE')[0].value:.3g}")
+print(
+    "rank/chosen:",
+    ea.Scalars("rank/chosen")[0].value,
+    "  eval/NPPE:",
+    f"{ea.Scalars('eval/NPPE')[0].value:.3g}",
+)
 
 # %%
 from IPython.display import Image
 
-Image(ea.Images("figures/rank_curve")[0].encoded_image_string, width=320)  # the figure as tensorboard shows it
+Image(
+    ea.Images("figures/rank_curve")[0].encoded_image_string, width=320
+)  # the figure as tensorboard shows it
 
 # %%
 # %matplotlib inline
