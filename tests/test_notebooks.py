@@ -38,7 +38,8 @@ def test_committed_notebook_matches_source_and_has_outputs(name):
     nb = nbformat.read(NB_DIR / f"{name}.ipynb", as_version=4)
     nbformat.validate(nb)
     source = jupytext.read(NB_DIR / f"{name}.py")
-    assert source.metadata["jupytext"]["formats"] == "ipynb,py:percent"
+    for meta in (source.metadata, nb.metadata):  # paired both ways: Jupyter+jupytext saves both files
+        assert meta.get("jupytext", {}).get("formats") == "ipynb,py:percent"
     assert [(c.cell_type, c.source) for c in nb.cells] == [(c.cell_type, c.source) for c in source.cells], (
         f"{name}.ipynb differs from notebooks/{name}.py: run `python notebooks/build.py {name[:2]}`"
     )
