@@ -69,12 +69,12 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
 
 import torch
 
 from torch_constraints.kinematics import KinematicChain
 from torch_constraints.systems._euler import TrajectoryData, as_generator, euler_records
+from torch_constraints.systems._urdf import MISSING_HINT, default_urdf
 
 __all__ = [
     "DEFAULT_URDF",
@@ -90,8 +90,9 @@ __all__ = [
     "true_projection",
 ]
 
-#: The project's URDF of the hand (repository ``urdf/ar10.urdf``).
-DEFAULT_URDF = Path(__file__).resolve().parents[2] / "urdf" / "ar10.urdf"
+#: The project's URDF of the hand (repository ``urdf/ar10.urdf``), shipped as package data
+#: (:func:`torch_constraints.systems.urdf_path` ``("ar10")``): a filesystem path.
+DEFAULT_URDF = default_urdf("ar10")
 #: The joints forming ``q`` (thumb, then middle finger) and the tips forming ``r``.
 JOINTS = ("thumb_rotate", "thumb_flex", "middle_mcp", "middle_pip")
 TIPS = ("thumb_tip", "middle_tip")
@@ -197,7 +198,9 @@ class AR10Hand:
     ):
         if urdf is None:
             if not DEFAULT_URDF.is_file():
-                raise FileNotFoundError(f"default AR10 URDF not found at {DEFAULT_URDF}; pass urdf=")
+                raise FileNotFoundError(
+                    f"default AR10 URDF not found at {DEFAULT_URDF} ({MISSING_HINT}); pass urdf="
+                )
             urdf = DEFAULT_URDF
         self.chain = KinematicChain(urdf, list(TIPS), joints=list(JOINTS), dtype=dtype, device=device)
         self.dtype, self.device = dtype, self.chain.device

@@ -32,12 +32,12 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 import torch
 
 from torch_constraints.kinematics import KinematicChain
 from torch_constraints.systems._euler import TrajectoryData, as_generator, euler_records
+from torch_constraints.systems._urdf import MISSING_HINT, default_urdf
 
 __all__ = [
     "DEFAULT_URDF",
@@ -49,8 +49,9 @@ __all__ = [
     "true_projection",
 ]
 
-#: The project's URDF of the arm (repository ``urdf/planar_3link.urdf``).
-DEFAULT_URDF = Path(__file__).resolve().parents[2] / "urdf" / "planar_3link.urdf"
+#: The project's URDF of the arm (repository ``urdf/planar_3link.urdf``), shipped as package data
+#: (:func:`torch_constraints.systems.urdf_path` ``("planar_3link")``): a filesystem path.
+DEFAULT_URDF = default_urdf("planar_3link")
 
 #: The paper's 3x3 selection matrices Lambda over task coordinates (x, z, psi).
 SELECTIONS: dict[str, torch.Tensor] = {
@@ -126,7 +127,7 @@ class PlanarArm:
         if urdf is None:
             if not DEFAULT_URDF.is_file():
                 raise FileNotFoundError(
-                    f"default arm URDF not found at {DEFAULT_URDF}; pass urdf= explicitly"
+                    f"default arm URDF not found at {DEFAULT_URDF} ({MISSING_HINT}); pass urdf= explicitly"
                 )
             urdf = DEFAULT_URDF
         self.chain = KinematicChain(urdf, "end_effector", dtype=dtype, device=device)
