@@ -11,7 +11,6 @@ from typing import Any
 __all__ = [
     "CENTRES",
     "OBJECTIVES",
-    "ROW_MODELS",
     "REFINES",
     "POLICY_MODELS",
     "check_choice",
@@ -22,8 +21,7 @@ CENTRES = ("auto", "grid", "cells", "kmeans")
 #: objectives that fit a constraint row: eq. (8) (Alg. 2), eq. (12) (Alg. 1, the same residual
 #: through the candidate rows), eq. (10) (both terms).
 OBJECTIVES = ("eq10", "eq8", "eq12")
-#: row models (:class:`~torch_constraints.learn.rows.RowModel`), ``"auto"`` chosen per problem.
-ROW_MODELS = ("auto", "constant", "mixed", "rbf")
+# Row models: the labels of torch_constraints.learn.rows.RowModel, or "auto".
 #: the joint refit of constant constraints after the rank is chosen.
 REFINES = ("none", "eq10")
 #: models of the learnt null-space policy (:mod:`torch_constraints.policy`).

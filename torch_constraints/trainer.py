@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from .basis import RBFBasis
-from .choices import CENTRES, OBJECTIVES, REFINES, ROW_MODELS, check_choice
+from .choices import CENTRES, OBJECTIVES, REFINES, check_choice
 from .learn.parallel import Fit, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
 from .learn.record import Recorder, TrainInfo
@@ -153,7 +153,7 @@ class Trainer:
     ):
         check_choice("centres", centres, CENTRES)
         check_choice("objective", objective, OBJECTIVES)
-        check_choice("row_model", row_model, ROW_MODELS)
+        check_choice("row_model", row_model, ("auto", *(m.label for m in RowModel)))
         check_choice("refine", refine, REFINES)
         make_solver(solver)  # checks the name
         if isinstance(row_ridge, str):
@@ -319,7 +319,7 @@ class Trainer:
             choice, chosen = stages.selection.choose(picked, S_max, groups_sub, recorder.selection())
             ridges = chosen if chosen is not None else ridges
         else:
-            model = RowModel[self.row_model.upper()]
+            model = RowModel.from_label(self.row_model)
             choice = torch.full((B,), int(model), device=U.device)
             if auto_ridge and model != RowModel.CONSTANT:
                 tr, va = stages.selection.split(picked, groups_sub)
@@ -342,11 +342,12 @@ class Trainer:
             seqs = {k: growth.grow(picked, S_max, RowModel(k), final) for k in choice.unique().tolist()}
         seq = merge(seqs, choice)
         weights, active = seq["weights"], seq["active"]
-        rank = active.sum(1, keepdim=True)
-        pos = torch.arange(len(weights), device=U.device)[None]
-        rbf_row = (choice[:, None] == int(RowModel.RBF)) | (
-            (choice[:, None] == int(RowModel.MIXED)) & (pos == rank - 1)
-        )
+        rank = active.sum(1)
+        rbf_row = torch.zeros_like(active)
+        for k in seqs:
+            rbf_row = torch.where(
+                (choice == k)[:, None], RowModel(k).state_dependent_rows(len(weights), rank), rbf_row
+            )
         E = seq["E"]
         if sub is not None and weights:
             weights = growth.polish(data, weights, active, rbf_row, final)

@@ -80,13 +80,13 @@ class RankGrowth:
         E_w = [(Uts.square().sum(-1) * w).sum(-1)]
         growing = torch.ones(B, dtype=torch.bool, device=Uns.device)
         weights, active, prevs = [], [], []
-        mixed = model == RowModel.MIXED
+        mixed = model.tests_state_dependent
         rbf_rows = []  # "mixed": the state-dependent fit of every row, kept only as the last
         for s in recorder.steps(S_max, f"rank ({model.label} rows)"):
             if not (full or bool(growing.any())):
                 break
             label = f"rows/{model.label}/row{s}"
-            W_s = self.fitter.fit(data, prev, model == RowModel.RBF, self.objective, label, recorder)
+            W_s = self.fitter.fit(data, prev, model.grows_state_dependent, self.objective, label, recorder)
             W_t = W_s
             if mixed and prev.shape[-2] < R - 1:
                 W_t = self.fitter.fit(data, prev, True, self.objective, label, recorder, start=W_s)
@@ -138,9 +138,9 @@ class RankGrowth:
         """
         label = f"rows/{model.label}/row0/retry_eq10"
         prev = data.Uns.new_zeros(data.B, data.N, 0, data.R)
-        W = self.fitter.fit(data, prev, model == RowModel.RBF, "eq10", label, recorder)
+        W = self.fitter.fit(data, prev, model.grows_state_dependent, "eq10", label, recorder)
         W_t = W
-        if model == RowModel.MIXED:
+        if model.tests_state_dependent:
             W_t = self.fitter.fit(data, prev, True, "eq10", label, recorder, start=W)
         return W, W_t, self.fitter.eq10(data, W_t, prev, w)
 
@@ -160,7 +160,7 @@ class RankGrowth:
         ``u_ts``. Returns the new list of row weights."""
         weights = list(weights)
         rank = active.sum(1)
-        state_dependent = model != RowModel.CONSTANT
+        state_dependent = model.last_row_state_dependent
         for s in range(len(weights)):
             idx = (rank == s + 1).nonzero().squeeze(1)
             if idx.numel() == 0 or prevs[s].shape[-2] == data.R - 1:

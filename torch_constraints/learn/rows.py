@@ -27,7 +27,10 @@ __all__ = ["RowModel", "RowData", "RowFitter"]
 
 
 class RowModel(IntEnum):
-    """The model of a whole constraint's rows (``train_info.choice`` holds these codes)."""
+    """The model of a whole constraint's rows (``train_info.choice`` holds these codes), and
+    the rules by which :class:`~torch_constraints.learn.rank.RankGrowth` grows it. A new row
+    model is a member with its rules here (and, for ``row_model="auto"`` to try it, a place in
+    :meth:`~torch_constraints.learn.selection.RowSelection.choose`)."""
 
     #: every row constant
     CONSTANT = 0
@@ -38,7 +41,37 @@ class RowModel(IntEnum):
 
     @property
     def label(self) -> str:
+        """The option value (``row_model=``) and tensorboard tag of the model."""
         return self.name.lower()
+
+    @classmethod
+    def from_label(cls, label: str) -> RowModel:
+        return cls[label.upper()]
+
+    @property
+    def grows_state_dependent(self) -> bool:
+        """Rows are fitted with RBF angles while the rank grows."""
+        return self is RowModel.RBF
+
+    @property
+    def tests_state_dependent(self) -> bool:
+        """Each row, fitted constant, is also refitted with RBF angles; the rank test and, for
+        the last kept row, the model use that refit."""
+        return self is RowModel.MIXED
+
+    @property
+    def last_row_state_dependent(self) -> bool:
+        """The last kept row is state-dependent (its eq. 10 refit keeps it so)."""
+        return self is not RowModel.CONSTANT
+
+    def state_dependent_rows(self, S: int, rank: Tensor) -> Tensor:
+        """Which of ``S`` rows are state-dependent for constraints of ``rank (B,)``: ``(B, S)``."""
+        pos = torch.arange(S, device=rank.device)[None]
+        if self.grows_state_dependent:
+            return torch.ones(rank.shape[0], S, dtype=torch.bool, device=rank.device)
+        if self.last_row_state_dependent:
+            return pos == rank[:, None] - 1
+        return torch.zeros(rank.shape[0], S, dtype=torch.bool, device=rank.device)
 
 
 @dataclass(frozen=True)
