@@ -1,12 +1,14 @@
-"""Tests of the spherical parametrisation of unit vectors (paper eq. 13)."""
+"""Tests of the spherical parametrisation of unit vectors (paper eq. 13), its closed-form
+Jacobian and orthogonal complements (torch_constraints.spherical)."""
 
 import math
 
 import pytest
 import torch
+from helpers import jvp_jacobian
 
 from torch_constraints import angles_to_unit, unit_to_angles
-from torch_constraints.spherical import complement_unit
+from torch_constraints.spherical import _products, angles_to_unit_jacobian, complement_unit, unit_and_jacobian
 
 DT = torch.float64
 
@@ -137,3 +139,22 @@ def test_complement_unit_degenerate_is_finite():
     out = complement_unit(v, rows)
     assert bool(torch.isfinite(out).all())
     assert float(out.norm()) < 1e-6
+
+
+@pytest.mark.parametrize("K", [1, 2, 3, 5])
+def test_spherical_jacobian(K):
+    theta = torch.randn(4, 6, K, dtype=DT, generator=torch.Generator().manual_seed(K))
+    assert torch.allclose(angles_to_unit_jacobian(theta), jvp_jacobian(angles_to_unit, theta), atol=1e-13)
+
+
+@pytest.mark.parametrize("K", [1, 2, 3, 5])
+def test_unit_and_jacobian_are_the_separate_functions_to_the_bit(K):
+    """One sin/cos evaluation for both (the solvers' path) changes no value; for Q = 2 the
+    short form (cos, sin) is the general cumulative product's value exactly."""
+    theta = torch.randn(3, 7, K, dtype=DT, generator=torch.Generator().manual_seed(K))
+    theta[0, 0] = 0.0  # exact zeros and signs of sine/cosine
+    a, J = unit_and_jacobian(theta)
+    assert torch.equal(a, angles_to_unit(theta))
+    assert torch.equal(J, angles_to_unit_jacobian(theta))
+    general = _products(torch.sin(theta), torch.cos(theta), theta.new_ones(*theta.shape[:-1], 1))
+    assert torch.equal(a, general)
