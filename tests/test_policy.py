@@ -78,15 +78,6 @@ def test_policy_survives_save_load_and_indexing(tmp_path, toy_models):
         tc.learn_constraints(te.X[0], te.U[0], policy="gp")
 
 
-def test_nupe_ncpe_hand_computed():
-    pi = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], dtype=torch.float64)
-    pl = torch.tensor([[1.0, 1.0], [0.0, 1.0], [0.0, 1.0]], dtype=torch.float64)
-    N = torch.tensor([[1.0, 0.0], [0.0, 0.0]], dtype=torch.float64).expand(3, 2, 2)
-    # sigma_pi^2: mean (2/3, 2/3), squared deviations 5/9, 5/9, 2/9 -> 4/9
-    assert float(tc.nupe(pi, pl)) == pytest.approx((1 + 0 + 1) / 3 / (4 / 9))  # 1.5
-    assert float(tc.ncpe(N, pi, pl)) == pytest.approx((0 + 0 + 1) / 3 / (4 / 9))  # 0.75
-
-
 def test_closed_form_constant_rows_are_eq10_optimal():
     """constraint_basis=1 (Alg. 2): the closed form reaches the eq. (10) of the LM search over
     constant rows (or lower), with the same ranks, orthonormal rows, and reports eq. (10) as

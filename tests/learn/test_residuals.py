@@ -64,3 +64,18 @@ def test_row_residual_chunks_get_their_own_complement():
         r, G = res.linearize(z[:, sl], sl)
         r1, G1 = RowResidual(prev, ns, ts, None, "eq10").linearize(z[:, sl], sl)
         assert torch.equal(r, r1) and torch.equal(G, G1)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("R", [2, 3, 4, 5])
+def test_one_row_projection_is_the_matmuls_value_to_the_bit(R, dtype):
+    """``_project`` of one row by products and sequential adds equals the batched matmuls
+    ``(Lam v)^T Lam`` it replaces, exactly; more rows (and R > 4) keep the matmuls."""
+    from torch_constraints.learn.residuals import project as _project
+
+    g = torch.Generator().manual_seed(R)
+    for s in (1, 2):
+        Lam = torch.randn(300, 150, s, R, generator=g, dtype=torch.float64).to(dtype)
+        v = torch.randn(300, 150, R, generator=g, dtype=torch.float64).to(dtype) * 1e3
+        ref = ((Lam @ v[..., None]).transpose(-1, -2) @ Lam).squeeze(-2)
+        assert torch.equal(_project(Lam, v), ref)

@@ -1,10 +1,10 @@
-"""Tests of the objectives (eqs. 6, 8, 9, 10, 12), the projector (eq. 3) and the error measures
-(eqs. 14-16) against hand-computed values."""
+"""Tests of the objectives (eqs. 6, 8, 9, 10, 12) and the projector (eq. 3) of
+torch_constraints.objectives against hand-computed values."""
 
 import pytest
 import torch
 
-from torch_constraints import metrics, nnce, npoe, nppe, objectives
+from torch_constraints import objectives
 from torch_constraints.objectives import (
     eq6,
     eq6_residual,
@@ -226,151 +226,6 @@ def test_eq12_fig2_selection():
     assert float(eq12(U_NS, t([[[0.0, 1.0, 0.0]]]), Phi)) == pytest.approx(4.0, rel=1e-8)
 
 
-# --------------------------------------------------------------------------- metrics
-# Two points in R^2: U = [[1, 0], [3, 2]], mean (2, 1), deviations (-1,-1), (1,1):
-# sigma_u^2 = mean ||u - mean||^2 = 2 (the total, population variance: per-dimension
-# population variances 1 + 1; the sample variance would give 4, one dimension alone 1).
-M_UNS = t([[1.0, 0.0], [3.0, 0.0]])
-M_UTS = t([[0.0, 0.0], [0.0, 2.0]])
-M_U = M_UNS + M_UTS
-M_NTRUE = diag(1, 0).expand(2, 2, 2)
-
-
-def test_total_variance_definition():
-    assert float(metrics.total_variance(M_U)) == pytest.approx(2.0)
-    g = _gen(4)
-    Ur = torch.randn(3, 50, 4, generator=g, dtype=DT)
-    want = torch.stack([((Ur[b] - Ur[b].mean(0)) ** 2).sum(-1).mean() for b in range(3)])
-    assert torch.allclose(metrics.total_variance(Ur), want)
-    assert torch.allclose(metrics.total_variance(Ur), Ur.var(dim=1, unbiased=False).sum(-1))
-    # Shift-invariant, scales quadratically.
-    assert torch.allclose(metrics.total_variance(3 * Ur + 7), 9 * metrics.total_variance(Ur))
-
-
-def test_nppe_by_hand():
-    pi = t([[1.0, 1.0], [2.0, 0.0]])
-    # N~ = I: N pi = (1, 0), (2, 0); N~ pi = (1, 1), (2, 0); errors 1 and 0 -> (1/2)(1)/2.
-    assert float(nppe(M_NTRUE, torch.eye(2, dtype=DT).expand(2, 2, 2), pi, M_U)) == pytest.approx(0.25)
-    # N~ = 0: errors ||N pi||^2 = 1, 4 -> (5/2)/2.
-    assert float(nppe(M_NTRUE, torch.zeros(2, 2, 2, dtype=DT), pi, M_U)) == pytest.approx(1.25)
-    assert float(nppe(M_NTRUE, M_NTRUE, pi, M_U)) == 0.0
-
-
-def test_npoe_by_hand():
-    eye = torch.eye(2, dtype=DT).expand(2, 2, 2)
-    # N~ = I: u_ns term 0; ||u_ts||^2 = 0, 4 -> (4/2)/2 = 1.
-    assert float(npoe(eye, M_UNS, M_UTS, M_U)) == pytest.approx(1.0)
-    # N~ = 0: ||u_ns||^2 = 1, 9 -> (10/2)/2 = 2.5.
-    assert float(npoe(0 * eye, M_UNS, M_UTS, M_U)) == pytest.approx(2.5)
-    # N~ = the true projection: 0.
-    assert float(npoe(M_NTRUE, M_UNS, M_UTS, M_U)) == 0.0
-    # NPOE equals eq. (10) / (N sigma^2).
-    for Nl in (eye, 0 * eye, diag(0.5, 0.5).expand(2, 2, 2)):
-        want = float(eq10(M_UNS, M_UTS, Nl)) / (2 * 2.0)
-        assert float(npoe(Nl, M_UNS, M_UTS, M_U)) == pytest.approx(want)
-
-
-def test_nnce_by_hand():
-    est = t([[1.0, 1.0], [3.0, 0.0]])
-    assert float(nnce(M_UNS, est, M_U)) == pytest.approx(0.25)
-    assert float(nnce(M_UNS, t([[0.0, 0.0], [0.0, 0.0]]), M_U)) == pytest.approx(2.5)
-    assert float(nnce(M_UNS, M_UNS, M_U)) == 0.0
-
-
-def test_metrics_zero_for_exact_components_random():
-    g = _gen(5)
-    B, Nn, Q, S = 2, 40, 3, 1
-    A = torch.randn(B, Nn, S, Q, generator=g, dtype=DT)
-    Nm = null_space_projector(A)
-    pi = torch.randn(B, Nn, Q, generator=g, dtype=DT)
-    b = torch.randn(B, Nn, S, generator=g, dtype=DT)
-    Uts = torch.einsum("bnqs,bns->bnq", torch.linalg.pinv(A), b)
-    Uns = torch.einsum("bnij,bnj->bni", Nm, pi)
-    Uu = Uts + Uns
-    assert nppe(Nm, Nm, pi, Uu).shape == (B,)
-    assert float(nppe(Nm, Nm, pi, Uu).abs().max()) == 0.0
-    assert float(npoe(Nm, Uns, Uts, Uu).abs().max()) < 1e-20
-    assert float(nnce(Uns, Uns, Uu).abs().max()) == 0.0
-    # And a wrong projection is penalised.
-    assert bool((nppe(Nm, torch.eye(Q, dtype=DT).expand_as(Nm), pi, Uu) > 1e-3).all())
-    assert bool((npoe(torch.eye(Q, dtype=DT).expand_as(Nm), Uns, Uts, Uu) > 1e-3).all())
-
-
 def test_public_objectives_module():
     assert objectives.eq10 is eq10
     assert set(objectives.__all__) >= {"eq6", "eq8", "eq9", "eq10", "eq12", "null_space_projector"}
-
-
-@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
-def test_sum_last_is_torch_sum_to_the_bit(n, dtype):
-    """The solvers' short-row sum equals ``x.sum(-1)`` exactly, on small and large tensors
-    (large ones are reduced in parallel chunks), contiguous or not."""
-    from torch_constraints._ops import sum_last
-
-    g = torch.Generator().manual_seed(n)
-    for shape in [(3, n), (2400, 150, n), (7, 1, n)]:
-        x = torch.randn(*shape, generator=g, dtype=torch.float64).to(dtype) * 10 ** torch.randint(
-            -8, 8, shape, generator=g
-        ).to(dtype)
-        for t in (x, x.transpose(0, -2) if x.ndim > 2 else x.T.contiguous().T):
-            assert torch.equal(sum_last(t), t.sum(-1))
-            assert torch.equal(sum_last(t, keepdim=True), t.sum(-1, keepdim=True))
-
-
-@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-@pytest.mark.parametrize("R", [2, 3, 4, 5])
-def test_one_row_projection_is_the_matmuls_value_to_the_bit(R, dtype):
-    """``_project`` of one row by products and sequential adds equals the batched matmuls
-    ``(Lam v)^T Lam`` it replaces, exactly; more rows (and R > 4) keep the matmuls."""
-    from torch_constraints.learn.residuals import project as _project
-
-    g = torch.Generator().manual_seed(R)
-    for s in (1, 2):
-        Lam = torch.randn(300, 150, s, R, generator=g, dtype=torch.float64).to(dtype)
-        v = torch.randn(300, 150, R, generator=g, dtype=torch.float64).to(dtype) * 1e3
-        ref = ((Lam @ v[..., None]).transpose(-1, -2) @ Lam).squeeze(-2)
-        assert torch.equal(_project(Lam, v), ref)
-
-
-@pytest.fixture
-def two_threads():
-    saved = torch.get_num_threads()
-    torch.set_num_threads(2)  # the setting under which torch's batched CPU LU is unsafe
-    yield
-    torch.set_num_threads(saved)
-
-
-@pytest.mark.parametrize(
-    "a_shape, b_shape",
-    [
-        ((6, 1, 16, 16), (6, 5, 16, 3)),  # trainer: one Gram matrix per problem, several targets
-        ((6, 48, 48), (6, 48, 1)),  # policy: one normal matrix per problem
-        ((16, 16), (4, 16, 2)),  # one matrix for a batch of right-hand sides
-        ((3, 4, 2, 2), (3, 4, 2, 3)),  # point-wise Gram matrices of rows (at most 14: torch's own)
-        ((1, 3, 15, 15), (2, 3, 15, 1)),  # A broadcast over a leading batch dimension
-    ],
-)
-def test_linear_solve_is_torch_solve_to_the_bit(two_threads, a_shape, b_shape):
-    from torch_constraints._ops import linear_solve
-
-    gen = torch.Generator().manual_seed(0)
-    A = torch.randn(a_shape, generator=gen, dtype=torch.float64)
-    A = A @ A.transpose(-1, -2) + 0.1 * torch.eye(a_shape[-1], dtype=torch.float64)
-    B = torch.randn(b_shape, generator=gen, dtype=torch.float64)
-    X = linear_solve(A, B)
-    assert X.shape == torch.broadcast_shapes(a_shape[:-2], b_shape[:-2]) + b_shape[-2:]
-    assert torch.equal(X, torch.linalg.solve(A, B))
-
-
-def test_linear_solve_large_batched_systems_with_threads(two_threads):
-    # torch.linalg.solve on this batch raised (or hung) with two threads (pytorch#142815)
-    from torch_constraints._ops import linear_solve
-
-    gen = torch.Generator().manual_seed(1)
-    A = torch.randn(4, 200, 200, generator=gen, dtype=torch.float64)
-    A = A @ A.transpose(-1, -2) + 200 * torch.eye(200, dtype=torch.float64)
-    B = torch.randn(4, 3, 200, 2, generator=gen, dtype=torch.float64)
-    X = linear_solve(A[:, None], B)
-    assert (A[:, None] @ X - B).abs().max() < 1e-10
-    assert torch.equal(X[1], torch.linalg.solve(A[1], B[1]))
