@@ -20,3 +20,8 @@ def jvp_jacobian(fn, z):
         e[..., k] = 1
         cols.append(torch.func.jvp(fn, (z,), (e,))[1])
     return torch.stack(cols, -1)
+
+
+def predictions(m, X):
+    """The three predictions of a model: projection, constraint and ``u_ns``."""
+    return m.projection(X), m.constraint(X), m.null_space_component(X)
