@@ -4,11 +4,83 @@ Imported as ``helpers``: ``tests/`` is on ``sys.path`` because pytest's default 
 import mode puts the folder of ``tests/conftest.py`` there before collecting (the test folders
 have no ``__init__.py``). A ``conftest.py`` is not imported by tests: pytest loads each one under
 the name ``conftest``.
+
+Hypothesis profiles of the property tests (``HYPOTHESIS_PROFILE``):
+
+* ``ci`` (default): bounded and derandomised (the same examples every run); the property tests
+  take about a minute at ``OMP_NUM_THREADS=1`` on a 2-core machine;
+* ``long``: random examples, 2 400 in all (``HYPOTHESIS_PROFILE=long pytest tests/test_api.py
+  tests/test_io.py tests/test_fileformat.py --hypothesis-show-statistics``).
+
+Every ``learn_constraints`` example of a property test is tiny (N <= 40, a few RBFs,
+``max_iter=10``, ``select_iter=5``: :data:`FAST`) and runs under a wall-clock alarm
+(:func:`time_limit`): a hang fails the test instead of blocking it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
+import signal
+
 import torch
+from hypothesis import HealthCheck, settings
+
+# --------------------------------------------------------------------------- hypothesis profiles
+_HEALTH = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
+settings.register_profile(
+    "ci", deadline=None, derandomize=True, database=None, print_blob=True, suppress_health_check=_HEALTH
+)
+settings.register_profile("long", deadline=None, print_blob=True, suppress_health_check=_HEALTH)
+PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "ci")
+if PROFILE not in ("ci", "long"):
+    PROFILE = "ci"
+#: examples per property test and profile (long: 2 400 in all)
+EXAMPLES = {
+    "learn": {"ci": 100, "long": 1200},
+    "read": {"ci": 150, "long": 800},
+    "load": {"ci": 60, "long": 400},
+    "mutate": {"ci": 30, "long": 200},
+}
+
+
+def examples(test: str) -> settings:
+    """The hypothesis settings of the property test ``test`` (a key of :data:`EXAMPLES`)."""
+    return settings(settings.get_profile(PROFILE), max_examples=EXAMPLES[test][PROFILE])
+
+
+#: wall-clock bound of one example (the tiny problems take well under a second)
+EXAMPLE_SECONDS = 60
+
+#: argument names an error message must mention (one of them)
+ARGUMENTS = re.compile(
+    r"\b(X|U|ns_basis|constraint_basis|null_space_component|features|max_rank|dtype|seed|groups"
+    r"|centres|objective|row_model|solver)\b"
+)
+
+#: few iterations: tiny learning runs that only need to run, not to converge
+FAST = dict(max_iter=10, select_iter=5)
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float, what: str = "example"):
+    """Raise ``TimeoutError`` if the block runs longer than ``seconds`` (SIGALRM: the solver
+    loops run Python code between tensor ops, so the alarm gets through)."""
+
+    def handler(signum, frame):
+        raise TimeoutError(f"{what} ran over {seconds} s: an unbounded loop?")
+
+    old = signal.signal(signal.SIGALRM, handler)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+# --------------------------------------------------------------------------- tensors and models
 
 
 def jvp_jacobian(fn, z):
@@ -25,3 +97,10 @@ def jvp_jacobian(fn, z):
 def predictions(m, X):
     """The three predictions of a model: projection, constraint and ``u_ns``."""
     return m.projection(X), m.constraint(X), m.null_space_component(X)
+
+
+def assert_finite_projector(Nm, tol=1e-8):
+    """``Nm``: finite, symmetric and idempotent to ``tol``."""
+    assert bool(torch.isfinite(Nm).all())
+    assert torch.allclose(Nm, Nm.transpose(-1, -2), atol=tol)
+    assert torch.allclose(Nm @ Nm, Nm, atol=tol)

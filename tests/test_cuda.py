@@ -8,6 +8,7 @@ import torch
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
+from torch_constraints.systems.planar_arm import PlanarArm
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 
@@ -49,7 +50,6 @@ def test_save_on_cuda_load_on_cpu(tmp_path, data):
 
 
 def test_algorithm1_and_large_n_path_on_cuda():
-    from torch_constraints.systems.planar_arm import PlanarArm
 
     arm = PlanarArm(device="cuda")
     d = arm.generate("xz", 60, 50, seed=0)  # 3 000 points: selection on a subsample
@@ -71,3 +71,14 @@ def test_refine_on_cuda_matches_cpu(data):
         e_cpu = tc.nppe(te.N, cpu.projection(te.X), te.pi, te.U)
         e_gpu = tc.nppe(te.N, gpu.projection(te.X).cpu(), te.pi, te.U)
         torch.testing.assert_close(e_gpu, e_cpu, rtol=1e-2, atol=1e-12)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_gpu_repeatability():
+    """On a GPU two identical calls agree to round-off (not necessarily bitwise: CUDA
+    reductions and cuSOLVER may order sums differently); the rank is the same."""
+    d = toy.generate("limit_cycle", 150, seed=1)[0]
+    a = tc.learn_constraints(d.X, d.U, device="cuda")
+    b = tc.learn_constraints(d.X, d.U, device="cuda")
+    assert a.rank == b.rank
+    assert torch.allclose(a.projection(d.X), b.projection(d.X), atol=1e-8)

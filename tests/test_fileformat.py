@@ -2,14 +2,22 @@
 and the refusal (ValueError naming the file) of truncated, foreign, malicious, mutated and
 corrupted files."""
 
+from __future__ import annotations
+
 import builtins
 import os
 import pickle
+import re
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from helpers import predictions
+from helpers import FAST, examples, predictions
+from hypothesis import Phase, event, example, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
@@ -17,7 +25,7 @@ from torch_constraints.systems import toy
 DT = torch.float64
 
 
-# --------------------------------------------------------------------------- files
+# --------------------------------------------------------------------------- save and load
 def test_save_load_round_trip(tmp_path, linear_toy, linear_toy_model):
     _, test = linear_toy
     p = tmp_path / "model.pt"
@@ -160,3 +168,193 @@ def test_malicious_pickle_is_refused_and_never_runs(tmp_path, linear_toy_model, 
     finally:
         if hasattr(builtins, _MARKER_ATTR):
             delattr(builtins, _MARKER_ATTR)
+
+
+# --------------------------------------------------------------------------- properties: any file
+@pytest.fixture(scope="module")
+def small_model():
+    d = toy.generate("linear", 40, seed=6)[0]
+    return d, tc.learn_constraints(d.X, d.U, ns_basis=4, constraint_basis=4, **FAST)
+
+
+_foreign = st.recursive(
+    st.one_of(
+        st.none(), st.booleans(), st.integers(-5, 5), st.floats(), st.text(max_size=6),
+        hnp.arrays(
+            st.sampled_from(["<f8", "<f4", "<i8", "|b1"]), hnp.array_shapes(max_dims=3, max_side=3)
+        ).map(torch.from_numpy),
+    ),
+    lambda c: st.one_of(st.lists(c, max_size=3), st.dictionaries(st.text(max_size=6), c, max_size=3)),
+    max_leaves=8,
+)  # fmt: skip
+
+
+@examples("load")
+@given(kind=st.sampled_from(["truncated", "bytes", "foreign"]), data=st.data())
+def test_load_truncated_random_or_foreign_file_property(small_model, kind, data):
+    """A model file cut at any length, random bytes, or a torch file of any other object (here
+    nested lists, dicts and tensors without the model header): ``load`` raises ValueError
+    naming the file. (Files *with* the header but corrupted contents:
+    test_load_mutated_model_file_property and test_load_bit_flips.)"""
+    _, model = small_model
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "m.pt"
+        if kind == "truncated":
+            model.save(p)
+            raw = p.read_bytes()
+            p.write_bytes(raw[: data.draw(st.integers(0, len(raw) - 1), label="length")])
+        elif kind == "bytes":
+            p.write_bytes(data.draw(st.binary(max_size=300), label="content"))
+        else:
+            torch.save(data.draw(_foreign, label="object"), p)
+        event(kind)
+        with pytest.raises(ValueError) as e:
+            tc.load(p)
+        assert str(p) in str(e.value)
+
+
+_STATE_PATHS = [
+    ("format",), ("version",), ("config",), ("batched",), ("has_features",), ("ns",),
+    ("ns", "centres"), ("ns", "width"), ("ns", "weight"), ("ns", "scale"), ("cm",),
+    ("cm", "centres"), ("cm", "width"), ("cm", "weights"), ("cm", "active"), ("cm", "row_dim"),
+    ("eq10",), ("ns_cost",),
+]  # fmt: skip
+
+_replacements = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-3, 5),
+    st.floats(allow_nan=True),
+    st.text(max_size=8),
+    st.lists(st.integers(0, 3), max_size=3),
+    st.dictionaries(st.sampled_from(["a", "centres"]), st.integers(0, 2), max_size=2),
+    hnp.arrays(
+        st.sampled_from(["<f8", "<f4", "<i8", "|b1"]), hnp.array_shapes(min_dims=0, max_dims=4, max_side=5)
+    ).map(torch.from_numpy),
+)
+
+
+@settings(examples("mutate"), phases=[Phase.explicit, Phase.generate])
+@given(where=st.sampled_from(_STATE_PATHS), value=_replacements, delete=st.booleans())
+@example(where=("batched",), value=True, delete=False)  # found by the long profile
+def test_load_mutated_model_file_property(small_model, where, value, delete):
+    """A model file (right header) with one field changed or deleted: ``load`` should raise
+    ValueError naming the file, or give a model whose predictions work (right shapes, finite).
+    A flipped ``batched`` flag gives another valid model, a batch of one, which takes
+    ``(1, N, P)`` states (files written by ``save`` carry the checksum: refused on load)."""
+    d, model = small_model
+    state = model.state()
+    node = state
+    for k in where[:-1]:
+        node = node[k]
+    if delete:
+        del node[where[-1]]
+    else:
+        node[where[-1]] = value
+    from torch_constraints.fileformat import _digest
+
+    state["sha256"] = _digest(state)  # a valid checksum: exercise the checks behind it
+    with tempfile.TemporaryDirectory() as tmp:
+        p = Path(tmp) / "m.pt"
+        torch.save(state, p)
+        try:
+            loaded = tc.load(p)
+        except ValueError as e:
+            assert str(p) in str(e), str(e)
+            return
+        X = d.X[None] if loaded.batched else d.X
+        P = loaded.projection(X)
+        assert P.shape == (*X.shape[:-1], 2, 2) and bool(torch.isfinite(P).all())
+        if loaded.null_space_model is not None:
+            assert bool(torch.isfinite(loaded.null_space_component(X)).all())
+
+
+# --------------------------------------------------------------------------- versions, objects, bit flips
+@pytest.mark.parametrize("version", [None, 0, "1", 1.0 + 1e-9, -1, 10**6])
+def test_load_wrong_or_missing_format_version(tmp_path, small_model, version):
+    """A file with another, a missing or a non-integer format version is refused, the message
+    naming the version and the file (test_load_foreign_torch_files covers version + 1)."""
+    _, model = small_model
+    state = model.state()
+    if version is None:
+        del state["version"]
+    else:
+        state["version"] = version
+    p = tmp_path / "m.pt"
+    torch.save(state, p)
+    with pytest.raises(ValueError, match="version") as e:
+        tc.load(p)
+    assert str(p) in str(e.value)
+
+
+def test_saved_file_carries_format_version(tmp_path, small_model):
+    _, model = small_model
+    p = tmp_path / "m.pt"
+    model.save(p)
+    raw = torch.load(p, weights_only=True)
+    assert (
+        raw["format"] == "torch_constraints.LearnedConstraints" and raw["version"] == tc.FORMAT_VERSION == 1
+    )
+
+
+def test_load_refuses_disallowed_objects(tmp_path, small_model):
+    """Objects that weights_only unpickling does not allow (here a datetime and a numpy array)
+    inside an otherwise valid model file: refused, nothing constructed."""
+    import datetime
+
+    _, model = small_model
+    for bad in (datetime.datetime(2020, 1, 1), np.zeros(3)):
+        state = model.state()
+        state["eq10"] = bad
+        p = tmp_path / "m.pt"
+        torch.save(state, p)
+        with pytest.raises(ValueError, match=re.escape(str(p))):
+            tc.load(p)
+
+
+def test_load_bit_flips(tmp_path, small_model):
+    d, model = small_model
+    p = tmp_path / "m.pt"
+    model.save(p)
+    raw = p.read_bytes()
+    ref = model.projection(d.X)
+    rng = np.random.default_rng(1)
+    bad = []
+    for _ in range(200):
+        b = bytearray(raw)
+        at = int(rng.integers(len(b)))
+        b[at] ^= 1 << int(rng.integers(8))
+        q = tmp_path / "f.pt"
+        q.write_bytes(bytes(b))
+        try:
+            same = torch.equal(tc.load(q).projection(d.X), ref)
+        except ValueError as e:
+            same = str(q) in str(e)  # refused, naming the file: fine
+        if not same:
+            bad.append(at)
+    assert not bad, (
+        f"{len(bad)} flips (at bytes {bad[:8]}...) loaded a different model or gave an unclear error"
+    )
+
+
+def test_digest_of_odd_strides():
+    """A size-1 dimension may carry any stride (a bit flip in a file's stride field did):
+    the file digest hashes the values, as of a standard-layout copy, instead of failing."""
+    from torch_constraints.fileformat import _digest
+
+    odd = torch.as_strided(torch.arange(40, dtype=torch.float64), (1,), (33,))
+    assert _digest({"w": odd}) == _digest({"w": torch.tensor([0.0], dtype=torch.float64)})
+    assert _digest({"w": odd}) != _digest({"w": torch.tensor([1.0], dtype=torch.float64)})
+
+
+def test_load_inconsistent_shapes(tmp_path, small_model):
+    d, model = small_model
+    state = model.state()
+    state["ns"]["weight"] = torch.zeros(1, 7, 2, dtype=torch.float64)  # 4 RBFs in the basis
+    p = tmp_path / "m.pt"
+    torch.save(state, p)
+    try:
+        m = tc.load(p)
+    except ValueError:
+        return
+    m.null_space_component(d.X)

@@ -3,8 +3,10 @@ checks of prediction inputs, batches and indexing, dtype changes, predictions fa
 
 import pytest
 import torch
+from helpers import FAST
 
 import torch_constraints as tc
+from torch_constraints.systems import toy
 
 DT = torch.float64
 
@@ -33,3 +35,11 @@ def test_to_changes_dtype(tmp_path, linear_toy, linear_toy_model):
     p = tmp_path / "f32.pt"
     m.save(p)
     assert tc.load(p).dtype == torch.float32
+
+
+def test_prediction_far_from_data():
+    tr = toy.generate("linear", 60, seed=1)[0]
+    m = tc.learn_constraints(tr.X * 1e-10, tr.U, ns_basis=4, constraint_basis=4, **FAST)
+    Xf = torch.full((3, 2), 1e149, dtype=torch.float64)  # below the input limit 1.3e150
+    assert bool(torch.isfinite(m.projection(Xf)).all())
+    assert bool(torch.isfinite(m.null_space_component(Xf)).all())

@@ -1,0 +1,22 @@
+"""The L-BFGS solver (torch_constraints.solvers.lbfgs) in learning runs: Alg. 2 on the toy
+system, and float32 (its best finite iterate is returned)."""
+
+import numpy as np
+import pytest
+import torch
+
+import torch_constraints as tc
+from torch_constraints.systems import toy
+
+
+@pytest.mark.parametrize("case", ["toy_limit_cycle", "random_q3"])
+def test_lbfgs_float32(case):
+    if case == "toy_limit_cycle":
+        d = toy.generate("limit_cycle", 20, seed=1)[0]
+        X, U, kw = d.X, d.U, dict(ns_basis=16)
+    else:
+        g = np.random.default_rng(0)
+        X, U, kw = g.uniform(-1, 1, (20, 1)), g.normal(size=(20, 3)), dict(ns_basis=2, constraint_basis=2)
+    m = tc.learn_constraints(X, U, dtype=torch.float32, solver="lbfgs", **kw)
+    assert bool(torch.isfinite(m.null_space_component(X)).all())
+    assert bool(torch.isfinite(m.projection(X)).all())

@@ -1,0 +1,283 @@
+"""Reading recordings (torch_constraints.io): any file gives a checked Recording or a
+ValueError naming the file (a property test), and corrupt or out-of-range ``.npz``/``.csv``
+files are refused."""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+import struct
+import tempfile
+import warnings
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import ARGUMENTS, EXAMPLE_SECONDS, examples, time_limit
+from hypothesis import event, given
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+import torch_constraints as tc
+
+# --------------------------------------------------------------------------- properties: any file
+CSV_HEADER_TOKENS = ["x0", "x1", "x2", "u0", "u1", "u2", "group", "x3", "u7", " x1 ", "X0", "u", "junk", ""]
+CSV_CELLS = [
+    "1",
+    "-2.5",
+    "0",
+    "3e2",
+    "nan",
+    "NaN",
+    "inf",
+    "-inf",
+    "1e400",
+    "",
+    " 4 ",
+    "abc",
+    "0x10",
+    "1_0",
+    "१",
+]
+
+float_dtypes = st.sampled_from(
+    ["<f8", "<f4", "<f2", ">f8", "<i8", "<i4", "|u1", "|b1", "<c16", "<U3", "<M8[s]"]
+)
+
+
+def _npz_arrays(draw, valid: bool) -> dict:
+    """Arrays for an ``.npz``: a consistent recording (``valid``) or any shapes and dtypes."""
+    if valid:
+        n = draw(st.integers(1, 6))
+        p, q = draw(st.integers(1, 3)), draw(st.integers(1, 3))
+        el = st.floats(-1e6, 1e6, allow_nan=False)
+        out = {
+            "X": draw(hnp.arrays("<f8", (n, p), elements=el)),
+            "U": draw(hnp.arrays("<f8", (n, q), elements=el)),
+        }
+        if draw(st.booleans()):
+            out["groups"] = draw(hnp.arrays("<i8", (n,), elements=st.integers(-5, 5)))
+        for k in draw(st.sets(st.sampled_from(["N", "pi", "u_ns", "u_ts"]))):
+            shape = (n, q, q) if k == "N" else (n, q)
+            out[k] = draw(hnp.arrays("<f8", shape, elements=el))
+        # occasionally spoil one array: a special value or another shape / dtype
+        if draw(st.integers(0, 2)) == 0:
+            k = draw(st.sampled_from(sorted(out)))
+            spoil = draw(st.sampled_from(["nan", "inf", "shape", "dtype", "empty", "drop"]))
+            A = out[k]
+            if spoil in ("nan", "inf") and A.size:
+                A = A.astype(np.float64)
+                A.reshape(-1)[draw(st.integers(0, A.size - 1))] = math.nan if spoil == "nan" else math.inf
+            elif spoil == "shape":
+                A = A.reshape(-1)
+            elif spoil == "dtype":
+                A = A.astype(draw(st.sampled_from(["<c16", "<U8", "<f4", "|b1", "<i2"])))
+            elif spoil == "empty":
+                A = A[:0]
+            elif spoil == "drop":
+                del out[k]
+                return out
+            out[k] = A
+        return out
+    keys = draw(st.sets(st.sampled_from(["X", "U", "groups", "N", "pi", "u_ns", "u_ts", "junk"]), max_size=5))
+    out = {}
+    for k in keys:
+        dt = draw(float_dtypes)
+        shape = draw(hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=4))
+        out[k] = draw(hnp.arrays(dt, shape))
+    return out
+
+
+@st.composite
+def recording_files(draw) -> tuple[str, bytes]:
+    """``(suffix, content)`` of a file for :func:`read_recording`."""
+    kind = draw(
+        st.sampled_from(
+            ["npz", "npz_valid", "npz_valid", "npz_corrupt", "csv", "csv_valid", "csv_valid", "bytes"]
+        )
+    )
+    if kind in ("npz", "npz_valid", "npz_corrupt"):
+        arrays = _npz_arrays(draw, valid=kind != "npz")
+        buf = io.BytesIO()
+        if draw(st.booleans()):
+            np.savez_compressed(buf, **arrays)
+        else:
+            np.savez(buf, **arrays)
+        raw = bytearray(buf.getvalue())
+        if kind == "npz_corrupt":
+            for op in draw(
+                st.lists(st.sampled_from(["flip", "truncate", "overwrite", "append"]), min_size=1, max_size=3)
+            ):
+                if not raw:
+                    break
+                if op == "flip":
+                    raw[draw(st.integers(0, len(raw) - 1))] ^= 1 << draw(st.integers(0, 7))
+                elif op == "truncate":
+                    raw = raw[: draw(st.integers(0, len(raw) - 1))]
+                elif op == "overwrite":
+                    at = draw(st.integers(0, len(raw) - 1))
+                    junk = draw(st.binary(min_size=1, max_size=16))
+                    raw[at : at + len(junk)] = junk
+                else:
+                    raw += draw(st.binary(min_size=1, max_size=32))
+        return ".npz", bytes(raw)
+    if kind == "csv_valid":
+        p, q = draw(st.integers(1, 3)), draw(st.integers(1, 3))
+        header = [f"x{i}" for i in range(p)] + [f"u{i}" for i in range(q)]
+        grouped = draw(st.booleans())
+        if grouped:
+            header.append("group")
+        header = draw(st.permutations(header))
+        n = draw(st.integers(0, 6))
+        num = st.one_of(st.floats(-1e6, 1e6, allow_nan=False).map(repr), st.integers(-99, 99).map(str))
+        rows = [[draw(num) for _ in header] for _ in range(n)]
+        if grouped:
+            g = header.index("group")
+            for r in rows:
+                r[g] = str(draw(st.integers(-3, 3)))
+        if rows and draw(st.integers(0, 2)) == 0:  # spoil a cell or a row length
+            r = draw(st.integers(0, n - 1))
+            if draw(st.booleans()):
+                rows[r][draw(st.integers(0, len(header) - 1))] = draw(st.sampled_from(CSV_CELLS))
+            else:
+                rows[r] = rows[r][:-1] if draw(st.booleans()) else rows[r] + ["1"]
+        eol = draw(st.sampled_from(["\n", "\r\n"]))
+        text = eol.join(",".join(r) for r in [header, *rows]) + draw(st.sampled_from(["", eol, eol * 3]))
+        return ".csv", text.encode()
+    if kind == "csv":
+        header = draw(st.lists(st.sampled_from(CSV_HEADER_TOKENS), max_size=6))
+        cell = st.one_of(st.sampled_from(CSV_CELLS), st.floats().map(repr), st.text(max_size=4))
+        rows = draw(st.lists(st.lists(cell, max_size=7), max_size=5))
+        text = "\n".join(",".join(r) for r in [header, *rows])
+        raw = text.encode("utf-8", "surrogatepass")
+        if draw(st.integers(0, 4)) == 0:
+            raw = draw(st.sampled_from([b"\xef\xbb\xbf", b"\xff\xfe", b"\x00"])) + raw
+        return ".csv", raw
+    return draw(st.sampled_from([".npz", ".csv", ".txt", ".NPZ", ""])), draw(st.binary(max_size=200))
+
+
+def _check_recording(rec, path: Path, content: bytes, suffix: str) -> None:
+    assert isinstance(rec, tc.io.Recording)
+    X, U = rec.X, rec.U
+    assert X.dtype == np.float64 and U.dtype == np.float64
+    assert X.ndim == 2 and U.ndim == 2 and X.shape[0] == U.shape[0] >= 1
+    assert X.shape[1] >= 1 and U.shape[1] >= 1
+    assert np.isfinite(X).all() and np.isfinite(U).all()
+    N, Q = U.shape
+    if rec.groups is not None:
+        assert rec.groups.shape == (N,) and rec.groups.dtype == np.int64
+    for k, A in rec.truth.items():
+        assert A.shape == ((N, Q, Q) if k == "N" else (N, Q)) and np.isfinite(A).all(), k
+    if suffix.lower() == ".npz":
+        with np.load(io.BytesIO(content), allow_pickle=False) as f:
+            assert np.array_equal(X, np.asarray(f["X"]).astype(np.float64))
+            if rec.groups is not None:
+                assert np.array_equal(
+                    rec.groups.astype(np.float64), np.asarray(f["groups"]).astype(np.float64)
+                )
+    # A recording that reads is one that learn_constraints accepts (or rejects by name).
+    try:
+        with time_limit(EXAMPLE_SECONDS, "learn_constraints"):
+            if X.shape[0] >= 2 and np.abs(U).sum() > 0:
+                tc.learn_constraints(X, U, ns_basis=2, constraint_basis=1, max_iter=3, select_iter=2)
+    except (TypeError, ValueError) as e:
+        assert ARGUMENTS.search(str(e)), str(e)
+
+
+@examples("read")
+@given(file=recording_files())
+def test_read_recording_property(file):
+    """Any file gives a checked Recording or a ValueError naming the file; nothing else."""
+    suffix, content = file
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / f"rec{suffix}"
+        path.write_bytes(content)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)  # e.g. casts that lose labels
+            with time_limit(EXAMPLE_SECONDS, "read_recording"):
+                try:
+                    rec = tc.read_recording(path)
+                except ValueError as e:
+                    event("refused: ValueError")
+                    assert str(path) in str(e), f"the message names no file: {e}"
+                    assert len(str(e)) < 2000, "the message is not one short line"
+                    return
+        event("recording")
+        _check_recording(rec, path, content, suffix)
+
+
+# --------------------------------------------------------------------------- corrupt files
+def _npz_bytes(**arrays) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _npy(shape, data: bytes, dtype="<f8") -> bytes:
+    b = io.BytesIO()
+    np.lib.format.write_array_header_1_0(b, {"descr": dtype, "fortran_order": False, "shape": shape})
+    return b.getvalue() + data
+
+
+def test_npz_corrupt_deflate(tmp_path):
+    p = tmp_path / "r.npz"
+    with zipfile.ZipFile(p, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr("X.npy", _npy((10, 2), np.ones(20).tobytes()))
+        z.writestr("U.npy", _npy((10, 2), np.ones(20).tobytes()))
+    raw = bytearray(p.read_bytes())
+    info = zipfile.ZipFile(p).getinfo("X.npy")
+    name_len, extra_len = struct.unpack("<HH", raw[info.header_offset + 26 : info.header_offset + 30])
+    start = info.header_offset + 30 + name_len + extra_len
+    raw[start] = 0x07  # first deflate block: BFINAL=1, BTYPE=11 (reserved): "invalid block type"
+    p.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match=re.escape(str(p))):
+        tc.read_recording(p)
+
+
+@pytest.mark.parametrize("field", ["method", "encrypted"])
+def test_npz_zip_flags(tmp_path, field):
+    raw = bytearray(_npz_bytes(X=np.ones((4, 2)), U=np.ones((4, 2))))
+    i = raw.find(b"PK\x01\x02")
+    while i >= 0:
+        if field == "method":
+            raw[i + 10 : i + 12] = struct.pack("<H", 99)
+        else:
+            raw[i + 8] |= 1
+        i = raw.find(b"PK\x01\x02", i + 4)
+    p = tmp_path / "r.npz"
+    p.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match=re.escape(str(p))):
+        tc.read_recording(p)
+
+
+def test_npz_huge_header_shape(tmp_path):
+    p = tmp_path / "r.npz"
+    with zipfile.ZipFile(p, "w") as z:
+        z.writestr("X.npy", _npy((10**13, 2), np.ones(20).tobytes()))
+        z.writestr("U.npy", _npy((10, 2), np.ones(20).tobytes()))
+    with pytest.raises(ValueError, match=re.escape(str(p))):
+        tc.read_recording(p)
+
+
+def test_csv_huge_column_index(tmp_path):
+    p = tmp_path / "r.csv"
+    p.write_text("x0,u0,x1000000\n1,2,3\n")
+    with pytest.raises(ValueError, match=re.escape(str(p))) as e:
+        tc.read_recording(p)
+    assert len(str(e.value)) < 2000
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_groups_out_of_int64_range(tmp_path, suffix):
+    p = tmp_path / f"r{suffix}"
+    X, U, g = np.ones((3, 1)), np.arange(3.0)[:, None], np.array([1e300, 1.0, 2.0])
+    if suffix == ".npz":
+        np.savez(p, X=X, U=U, groups=g)
+    else:
+        p.write_text("x0,u0,group\n1,0,1e300\n1,1,1\n1,2,2\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(ValueError, match="groups"):
+            tc.read_recording(p)
