@@ -5,6 +5,7 @@ changes what they return."""
 
 import pytest
 import torch
+from helpers import const_3d
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
@@ -40,3 +41,23 @@ def linear_toy_model(linear_toy):
     """The default model of ``linear_toy``'s training points (rank 1)."""
     train, _ = linear_toy
     return tc.learn_constraints(train.X, train.U)
+
+
+@pytest.fixture(scope="session")
+def toy_linear():
+    """``(train, test, model)``: 150 training and test points of one linear toy constraint and
+    the default model of the training points (rank 1)."""
+    train = toy.generate("linear", 150, seed=1)[0]
+    test = toy.generate("linear", 150, seed=11, theta=train.theta)[0]
+    model = tc.learn_constraints(train.X, train.U)
+    return train, test, model
+
+
+@pytest.fixture(scope="session")
+def rank2_data():
+    """``(A, train, test)``: a constant rank-2 constraint ``A (2, 3)`` and 300 training and test
+    points of :func:`helpers.const_3d` each."""
+    A = torch.linalg.qr(torch.randn(3, 2, generator=torch.Generator().manual_seed(3), dtype=torch.float64))[
+        0
+    ].T
+    return A, const_3d(300, 1, A), const_3d(300, 2, A)

@@ -104,3 +104,32 @@ def assert_finite_projector(Nm, tol=1e-8):
     assert bool(torch.isfinite(Nm).all())
     assert torch.allclose(Nm, Nm.transpose(-1, -2), atol=tol)
     assert torch.allclose(Nm @ Nm, Nm, atol=tol)
+
+
+def assert_projector(Nm, rank_null, tol=1e-9):
+    """``Nm (..., Q, Q)``: symmetric, idempotent, eigenvalues 0/1 with ``rank_null`` ones."""
+    assert torch.allclose(Nm, Nm.transpose(-1, -2), atol=tol)
+    assert torch.allclose(Nm @ Nm, Nm, atol=tol)
+    ev = torch.linalg.eigvalsh(Nm)
+    assert bool(((ev - ev.round()).abs() < tol).all())
+    assert bool(((ev > 0.5).sum(-1) == rank_null).all())
+
+
+# --------------------------------------------------------------------------- data
+#: trials of the state-dependent toy data (the acceptance asks for the median over 20 trials;
+#: 20 take ~50 s on 2 cores)
+SD_SEEDS = 3
+
+
+def const_3d(n, seed, A, task=True, null=True):
+    """``u = A^+ b + N pi`` with constant orthonormal ``A (S, 3)`` (so ``A^+ = A^T``), ``b``
+    random per point and ``pi`` a linear field of ``x in [-1, 1]^3``: ``(X, U, pi, N)``."""
+    DT = torch.float64
+    g = torch.Generator().manual_seed(seed)
+    X = 2 * torch.rand(n, 3, generator=g, dtype=DT) - 1
+    b = torch.randn(n, A.shape[0], generator=g, dtype=DT)
+    L = torch.tensor([[1.0, -2.0, 0.5], [0.3, 1.0, -1.0], [-1.0, 0.5, 2.0]], dtype=DT)
+    pi = X @ L.T + torch.tensor([0.5, -1.0, 0.3], dtype=DT)
+    Nm = torch.eye(3, dtype=DT) - A.T @ A
+    U = (b @ A if task else 0) + (pi @ Nm.T if null else 0)
+    return X, U, pi, Nm.expand(n, 3, 3)

@@ -17,6 +17,8 @@ from torch import Tensor
 import torch_constraints as tc
 from torch_constraints.checks import max_abs as _max_abs
 from torch_constraints.metrics import nppe
+from torch_constraints.systems import toy
+from torch_constraints.trainer import Trainer
 
 DT = torch.float64
 
@@ -83,6 +85,13 @@ def test_float32(linear_toy):
     # float64 inputs with dtype=float32 are converted as well.
     m2 = tc.learn_constraints(train.X, train.U, dtype=torch.float32)
     assert m2.rank == 1 and m2.projection(test.X).dtype == torch.float32
+
+
+def test_state_dependent_flag_is_checked():
+    d = toy.generate("linear", 50, seed=0)[0]
+    with pytest.raises(TypeError, match="state_dependent"):
+        tc.learn_constraints(d.X, d.U, state_dependent="no")
+    assert Trainer(constraint_basis=1).constraint_basis == 1
 
 
 # --------------------------------------------------------------------------- properties: any input

@@ -6,6 +6,7 @@ import torch
 from helpers import FAST
 
 import torch_constraints as tc
+from torch_constraints.metrics import nppe
 from torch_constraints.systems import toy
 
 DT = torch.float64
@@ -43,3 +44,40 @@ def test_prediction_far_from_data():
     Xf = torch.full((3, 2), 1e149, dtype=torch.float64)  # below the input limit 1.3e150
     assert bool(torch.isfinite(m.projection(Xf)).all())
     assert bool(torch.isfinite(m.null_space_component(Xf)).all())
+
+
+# --------------------------------------------------------------------------- batches
+def test_batched_problems():
+    train = toy.generate("linear", 120, trials=3, seed=31)
+    test = toy.generate("linear", 80, trials=3, seed=32, theta=train.theta)
+    model = tc.learn_constraints(train.X, train.U)
+    assert model.batched and len(model) == 3
+    assert model.ranks.shape == (3,)
+    assert model.ranks.tolist() == [1, 1, 1]
+    with pytest.raises(AttributeError):
+        _ = model.rank
+    Nm = model.projection(test.X)
+    assert Nm.shape == (3, 80, 2, 2)
+    assert model.null_space_component(test.X).shape == (3, 80, 2)
+    assert model.constraint(test.X).shape == (3, 80, 1, 2)
+    e = nppe(test.N, Nm, test.pi, test.U)
+    assert e.shape == (3,)
+    assert float(e.max()) < 1e-6
+    for b in range(3):
+        mb = model[b]
+        assert not mb.batched and mb.rank == int(model.ranks[b])
+        assert torch.allclose(mb.projection(test.X[b]), Nm[b], rtol=0, atol=1e-14)
+        assert torch.allclose(
+            mb.null_space_component(test.X[b]),
+            model.null_space_component(test.X)[b],
+            rtol=0,
+            atol=1e-14,
+        )
+    assert torch.equal(model[-1].projection(test.X[2]), model[2].projection(test.X[2]))
+    with pytest.raises(IndexError):
+        model[3]
+    # A batched model wants (B, N, P) with the same B.
+    with pytest.raises(ValueError, match="X"):
+        model.projection(test.X[0])
+    with pytest.raises(ValueError):
+        model.projection(test.X[:2])

@@ -1,18 +1,14 @@
-"""Null-space policy learning (torch_constraints.policy), NUPE/NCPE, and the closed-form
-state-independent constraint of Alg. 2 (constraint_basis=1)."""
+"""Null-space policy learning (torch_constraints.policy): the RBF and MLP policies, their NCPE
+on the toy system, files and indexing, and a bounded policy where the projection vanishes."""
 
 from __future__ import annotations
-
-import math
 
 import pytest
 import torch
 
 import torch_constraints as tc
-from torch_constraints.objectives import eq10
 from torch_constraints.policy import fit_policy
 from torch_constraints.systems import toy
-from torch_constraints.trainer import Trainer
 
 
 @pytest.fixture(scope="module")
@@ -76,53 +72,6 @@ def test_policy_survives_save_load_and_indexing(tmp_path, toy_models):
         plain.policy(te.X[0])
     with pytest.raises(ValueError, match="policy"):
         tc.learn_constraints(te.X[0], te.U[0], policy="gp")
-
-
-def test_closed_form_constant_rows_are_eq10_optimal():
-    """constraint_basis=1 (Alg. 2): the closed form reaches the eq. (10) of the LM search over
-    constant rows (or lower), with the same ranks, orthonormal rows, and reports eq. (10) as
-    recomputed from its projection."""
-    tr = toy.generate("sinusoidal", 150, trials=6, seed=5)
-    ns = tc.learn_constraints(tr.X, tr.U, max_rank=0)
-    U_ns = ns.null_space_component(tr.X)
-    fast = tc.learn_constraints(tr.X, tr.U, null_space_component=U_ns, state_dependent=False)
-    slow = tc.learn_constraints(tr.X, tr.U, null_space_component=U_ns, row_model="constant")
-    assert torch.equal(fast.ranks, slow.ranks)
-    for b in range(6):
-        r = int(fast.ranks[b])
-        assert float(fast.eq10[b, r]) <= float(slow.eq10[b, r]) * (1 + 1e-6) + 1e-12
-    A = fast.constraint(tr.X)  # (B, N, S_max, Q), constant rows
-    G = A @ A.transpose(-1, -2)
-    eye = torch.diag_embed((torch.arange(A.shape[2]) < fast.ranks[:, None]).double())[:, None]
-    torch.testing.assert_close(G, eye.expand_as(G), atol=1e-12, rtol=0)
-    torch.testing.assert_close(A, A[:, :1].expand_as(A))
-    scale = tr.U.square().sum(-1).mean(-1).sqrt()[:, None, None]
-    E = eq10(U_ns / scale, (tr.U - U_ns) / scale, fast.projection(tr.X))
-    want = fast.eq10.gather(1, fast.ranks[:, None])[:, 0]
-    torch.testing.assert_close(E, want, rtol=1e-9, atol=1e-12)
-
-
-def test_closed_form_recovers_a_known_constant_constraint():
-    """Exact u_ns of a rank-2 constant constraint in R^4: the learnt row space is the true one."""
-    g = torch.Generator().manual_seed(1)
-    N, Q = 200, 4
-    A = torch.linalg.qr(torch.randn(Q, 2, generator=g, dtype=torch.float64))[0].T  # (2, Q)
-    Nt = torch.eye(Q, dtype=torch.float64) - A.T @ A
-    X = torch.rand(N, 3, generator=g, dtype=torch.float64)
-    pi = torch.randn(N, Q, generator=g, dtype=torch.float64)
-    b = torch.randn(N, 2, generator=g, dtype=torch.float64)
-    U_ns, U_ts = pi @ Nt, b @ A
-    m = tc.learn_constraints(X, U_ns + U_ts, null_space_component=U_ns, state_dependent=False)
-    assert m.rank == 2
-    torch.testing.assert_close(m.projection(X)[0], Nt, atol=1e-10, rtol=0)
-    assert not math.isnan(float(m.eq10[2]))
-
-
-def test_state_dependent_flag_is_checked():
-    d = toy.generate("linear", 50, seed=0)[0]
-    with pytest.raises(TypeError, match="state_dependent"):
-        tc.learn_constraints(d.X, d.U, state_dependent="no")
-    assert Trainer(constraint_basis=1).constraint_basis == 1
 
 
 def test_policy_stays_bounded_where_the_learnt_projection_vanishes():

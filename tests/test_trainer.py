@@ -8,11 +8,89 @@ import math
 import numpy as np
 import pytest
 import torch
-from helpers import FAST, assert_finite_projector
+from helpers import FAST, assert_finite_projector, assert_projector
 
 import torch_constraints as tc
-from torch_constraints.metrics import nppe
+from torch_constraints.metrics import nnce, npoe, nppe
 from torch_constraints.systems import toy
+
+DT = torch.float64
+
+
+# --------------------------------------------------------------------------- known constraints
+def test_toy_projection_is_a_projector(toy_linear):
+    train, test, model = toy_linear
+    for X in (train.X, test.X):
+        Nm = model.projection(X)
+        assert Nm.shape == (150, 2, 2)
+        assert Nm.dtype == DT
+        assert_projector(Nm, 2 - model.rank)
+
+
+def test_toy_constant_constraint_recovered(toy_linear):
+    train, test, model = toy_linear
+    assert model.rank == 1
+    Nm = model.projection(test.X)
+    assert float(nppe(test.N, Nm, test.pi, test.U)) < 1e-6
+    assert float(npoe(Nm, test.u_ns, test.u_ts, test.U)) < 1e-6
+    assert float(nnce(test.u_ns, model.null_space_component(test.X), test.U)) < 1e-4
+    # The learnt row is the true a = (cos theta, sin theta) up to sign, at every point.
+    A = model.constraint(test.X)
+    assert A.shape == (150, 1, 2)
+    a = torch.stack([torch.cos(train.theta), torch.sin(train.theta)])
+    assert float((1 - (A[:, 0] @ a).abs()).abs().max()) < 1e-6
+    # eq. (10) after 0, 1, 2 rows: the kept row lowers it, the second would not.
+    e = model.eq10
+    assert e.shape == (3,)
+    assert float(e[1]) < 1e-3 * float(e[0])
+    assert math.isnan(float(e[2])) or float(e[2]) > float(e[1])
+
+
+def test_same_seed_same_model(toy_linear):
+    train, test, model = toy_linear
+    again = tc.learn_constraints(train.X, train.U)
+    assert torch.equal(again.projection(test.X), model.projection(test.X))
+    assert torch.equal(again.null_space_component(test.X), model.null_space_component(test.X))
+
+
+def test_3d_rank2_constant_constraint(rank2_data):
+    A, (X, U, _, _), (Xt, Ut, pit, Nt) = rank2_data
+    # Constant rows (constraint_basis=1) keep this test fast; the state-dependent row model is
+    # exercised on the toy above and below.
+    model = tc.learn_constraints(X, U, ns_basis=27, constraint_basis=1)
+    assert model.rank == 2
+    Nm = model.projection(Xt)
+    assert_projector(Nm, 1)
+    # Measured NPPE 3e-11..3e-10 over 5 random A (this one: 2.8e-10); 1e-7 leaves > 300x.
+    assert float(nppe(Nt, Nm, pit, Ut)) < 1e-7
+    # The learnt rows span the true row space (the residual is the sine of the angle between
+    # the two, ~1e-5 here, consistent with the NPPE).
+    At = model.constraint(Xt)
+    assert At.shape == (300, 2, 3)
+    assert float((At - At @ A.T @ A).abs().max()) < 1e-4
+
+
+# --------------------------------------------------------------------------- other paths
+def test_precomputed_null_space_component(toy_linear):
+    train, test, _ = toy_linear
+    model = tc.learn_constraints(train.X, train.U, null_space_component=train.u_ns)
+    assert model.rank == 1
+    assert float(nppe(test.N, model.projection(test.X), test.pi, test.U)) < 1e-8
+    with pytest.raises(RuntimeError):
+        model.null_space_component(test.X)
+
+
+def test_batched_problem_matches_alone():
+    # The first 3 trials of a 20-trial draw (a draw of 3 trials gives other data).
+    train = toy.generate("sinusoidal", 150, trials=20, seed=1)[:3]
+    test = toy.generate("sinusoidal", 150, trials=3, seed=101, theta=train.theta)
+    batched = tc.learn_constraints(train.X, train.U)
+    b = 2
+    alone = tc.learn_constraints(train.X[b], train.U[b])
+    e_batch = float(nppe(test.N[b], batched[b].projection(test.X[b]), test.pi[b], test.U[b]))
+    e_alone = float(nppe(test.N[b], alone.projection(test.X[b]), test.pi[b], test.U[b]))
+    assert e_batch <= 2 * e_alone + 1e-9
+    assert torch.allclose(batched[b].projection(test.X[b]), alone.projection(test.X[b]), atol=1e-4)
 
 
 # --------------------------------------------------------------------------- determinism
@@ -66,6 +144,7 @@ def test_same_seed_bitwise_identical(case):
     )
 
 
+# --------------------------------------------------------------------------- vanishing parts
 def _toy_with_zero_parts(seed, n=150):
     """Limit-cycle toy data (constant constraint a) where ``u_ns ~ 0`` or ``u_ts = 0``:
     30 % of the states lie within 0.05 of the origin, where ``pi`` (smooth) vanishes, the
@@ -106,6 +185,7 @@ def test_points_with_zero_null_space_or_task_part():
     assert float(tc.nnce(u_ns, ns, U)) < 1e-3
 
 
+# --------------------------------------------------------------------------- magnitudes, float32
 def test_scale_invariance_mm():
     """X and U in mm (x 1000) instead of m: the same rank and test NPPE (tolerance: within a
     factor 2 or 1e-6 absolute; measured equal to 8 digits), and the same projections
@@ -148,7 +228,6 @@ def test_float32_accuracy():
             assert e32 <= e64 + 1e-3, (seed, s, e32, e64)
 
 
-# --------------------------------------------------------------------------- magnitudes, float32
 # Once known failures (strict xfails until fixed): lengths are measured in a power-of-two unit
 # where squares would under- or overflow (basis.length_unit), the float32 ridge is above eps.
 # (Far points' overflow-free softmax logits: test_model.py; L-BFGS's best finite iterate:

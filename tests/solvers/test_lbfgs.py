@@ -6,7 +6,18 @@ import pytest
 import torch
 
 import torch_constraints as tc
+from torch_constraints.metrics import nppe
 from torch_constraints.systems import toy
+
+
+def test_solver_lbfgs(toy_linear):
+    train, test, _ = toy_linear
+    # A fixed u_ns width and constant rows: LBFGS runs problem by problem, and the width search
+    # (5 candidates) and the row-model choice would make this test slow (~15 s).
+    model = tc.learn_constraints(train.X, train.U, solver="lbfgs", ns_width=1.0, constraint_basis=1)
+    assert model.rank == 1
+    # Measured 3e-10..4.6e-6 over 5 toy seeds (this one: 4e-9): LBFGS stops less tightly than LM.
+    assert float(nppe(test.N, model.projection(test.X), test.pi, test.U)) < 1e-5
 
 
 @pytest.mark.parametrize("case", ["toy_limit_cycle", "random_q3"])
