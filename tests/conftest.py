@@ -61,3 +61,11 @@ def rank2_data():
         0
     ].T
     return A, const_3d(300, 1, A), const_3d(300, 2, A)
+
+
+@pytest.fixture(scope="session")
+def limit_cycle_data():
+    """``(train, test)``: 150 training and test points of one limit-cycle toy constraint."""
+    train = toy.generate("limit_cycle", 150, seed=0)[0]
+    test = toy.generate("limit_cycle", 150, seed=1, theta=train.theta)[0]
+    return train, test

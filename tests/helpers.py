@@ -133,3 +133,13 @@ def const_3d(n, seed, A, task=True, null=True):
     Nm = torch.eye(3, dtype=DT) - A.T @ A
     U = (b @ A if task else 0) + (pi @ Nm.T if null else 0)
     return X, U, pi, Nm.expand(n, 3, 3)
+
+
+# --------------------------------------------------------------------------- tensorboard
+def events(run_dir: str):
+    """The tensorboard events of a run folder, every scalar and image kept."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(run_dir, size_guidance={"scalars": 0, "images": 0})
+    ea.Reload()
+    return ea

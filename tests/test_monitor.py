@@ -1,4 +1,5 @@
-"""Tensorboard monitoring (torch_constraints.monitor), tc.evaluate and progress bars."""
+"""Tensorboard monitoring of training runs (torch_constraints.monitor): the logged tags and
+values, run folders side by side, batches and solves on some problems."""
 
 from __future__ import annotations
 
@@ -6,28 +7,14 @@ import math
 import os
 
 import pytest
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-from tqdm import tqdm
+from helpers import events
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
 
 
-@pytest.fixture(scope="module")
-def data():
-    train = toy.generate("limit_cycle", 150, seed=0)[0]
-    test = toy.generate("limit_cycle", 150, seed=1, theta=train.theta)[0]
-    return train, test
-
-
-def events(run_dir: str) -> EventAccumulator:
-    ea = EventAccumulator(run_dir, size_guidance={"scalars": 0, "images": 0})
-    ea.Reload()
-    return ea
-
-
-def test_refit_is_logged(data, tmp_path):
-    train, _ = data
+def test_refit_is_logged(limit_cycle_data, tmp_path):
+    train, _ = limit_cycle_data
     model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="refit", refine="eq10")
     ea = events(model.run_dir)
     assert ea.Scalars("refine/refitted")[0].value == int(model.train_info.refined[0]) == 1
@@ -41,8 +28,8 @@ def test_refit_is_logged(data, tmp_path):
     assert ea.Scalars("mean/refine/refitted")[0].value == float(models.train_info.refined.double().mean())
 
 
-def test_logged_tags_and_eq10_match_the_trainer(data, tmp_path):
-    train, _ = data
+def test_logged_tags_and_eq10_match_the_trainer(limit_cycle_data, tmp_path):
+    train, _ = limit_cycle_data
     model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="toy")
     assert model.run_dir == os.fspath(tmp_path / "toy")
     ea = events(model.run_dir)
@@ -68,8 +55,8 @@ def test_logged_tags_and_eq10_match_the_trainer(data, tmp_path):
     assert "hparam/rank" in scalars and ea.Scalars("hparam/rank")[0].value == 1
 
 
-def test_runs_side_by_side(data, tmp_path):
-    train, _ = data
+def test_runs_side_by_side(limit_cycle_data, tmp_path):
+    train, _ = limit_cycle_data
     a = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="same", max_rank=1)
     b = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="same", max_rank=1)
     c = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, max_rank=1)
@@ -111,42 +98,3 @@ def test_solves_on_some_problems_are_logged_under_those_problems(tmp_path):
     assert models.ranks.tolist() == [1, 0]
     scalars = set(events(models.run_dir).Tags()["scalars"])
     assert {t.split("/")[0] for t in scalars if "/polish/" in t} == {"problem0"}
-
-
-def test_evaluate_matches_hand_computed_metrics_and_logs_them(data, tmp_path):
-    train, test = data
-    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="ev")
-    out = tc.evaluate(model, test.X, test.U, N=test.N, pi=test.pi, u_ns=test.u_ns, log_dir=True)
-    Nl = model.projection(test.X)
-    assert out["rank"] == 1
-    assert float(out["NPPE"]) == pytest.approx(float(tc.nppe(test.N, Nl, test.pi, test.U)), rel=1e-12)
-    assert float(out["NPOE"]) == pytest.approx(
-        float(tc.npoe(Nl, test.u_ns, test.U - test.u_ns, test.U)), rel=1e-12
-    )
-    assert float(out["NNCE"]) == pytest.approx(
-        float(tc.nnce(test.u_ns, model.null_space_component(test.X), test.U)), rel=1e-12
-    )
-    ea = events(model.run_dir)
-    for k in ("NPPE", "NPOE", "NNCE"):
-        assert ea.Scalars(f"eval/{k}")[0].value == pytest.approx(float(out[k]), rel=1e-6)
-    assert "figures/field_vs_truth" in ea.Tags()["images"]
-    # only what the truth allows; bad truth is refused by name
-    assert set(tc.evaluate(model, test.X, test.U)) == {"rank"}
-    with pytest.raises(ValueError, match="both N and pi"):
-        tc.evaluate(model, test.X, test.U, N=test.N)
-    with pytest.raises(ValueError, match="u_ns must have shape"):
-        tc.evaluate(model, test.X, test.U, u_ns=test.u_ns[:10])
-    with pytest.raises(ValueError, match="log_dir=True"):
-        plain = tc.learn_constraints(train.X, train.U, max_rank=1)
-        tc.evaluate(plain, test.X, test.U, u_ns=test.u_ns, log_dir=True)
-
-
-def test_progress_bars_close(data, capsys):
-    train, _ = data
-    before = len(tqdm._instances)
-    tc.learn_constraints(train.X, train.U, progress=True)
-    err = capsys.readouterr().err
-    assert "step 1 (eq. 6)" in err and "rank" in err
-    assert len(tqdm._instances) == before  # every bar was closed
-    tc.learn_constraints(train.X, train.U)
-    assert capsys.readouterr().err == ""  # quiet by default

@@ -1,0 +1,17 @@
+"""What a fit reports (torch_constraints.learn.record): the progress bars of its stages and
+solves are shown on request and all closed."""
+
+from tqdm import tqdm
+
+import torch_constraints as tc
+
+
+def test_progress_bars_close(limit_cycle_data, capsys):
+    train, _ = limit_cycle_data
+    before = len(tqdm._instances)
+    tc.learn_constraints(train.X, train.U, progress=True)
+    err = capsys.readouterr().err
+    assert "step 1 (eq. 6)" in err and "rank" in err
+    assert len(tqdm._instances) == before  # every bar was closed
+    tc.learn_constraints(train.X, train.U)
+    assert capsys.readouterr().err == ""  # quiet by default

@@ -1,0 +1,35 @@
+"""Evaluation against ground truth (torch_constraints.evaluation): the metrics of eqs. 14-16 as
+computed by hand, logged to the model's run, and the checks of the truth given."""
+
+import pytest
+from helpers import events
+
+import torch_constraints as tc
+
+
+def test_evaluate_matches_hand_computed_metrics_and_logs_them(limit_cycle_data, tmp_path):
+    train, test = limit_cycle_data
+    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="ev")
+    out = tc.evaluate(model, test.X, test.U, N=test.N, pi=test.pi, u_ns=test.u_ns, log_dir=True)
+    Nl = model.projection(test.X)
+    assert out["rank"] == 1
+    assert float(out["NPPE"]) == pytest.approx(float(tc.nppe(test.N, Nl, test.pi, test.U)), rel=1e-12)
+    assert float(out["NPOE"]) == pytest.approx(
+        float(tc.npoe(Nl, test.u_ns, test.U - test.u_ns, test.U)), rel=1e-12
+    )
+    assert float(out["NNCE"]) == pytest.approx(
+        float(tc.nnce(test.u_ns, model.null_space_component(test.X), test.U)), rel=1e-12
+    )
+    ea = events(model.run_dir)
+    for k in ("NPPE", "NPOE", "NNCE"):
+        assert ea.Scalars(f"eval/{k}")[0].value == pytest.approx(float(out[k]), rel=1e-6)
+    assert "figures/field_vs_truth" in ea.Tags()["images"]
+    # only what the truth allows; bad truth is refused by name
+    assert set(tc.evaluate(model, test.X, test.U)) == {"rank"}
+    with pytest.raises(ValueError, match="both N and pi"):
+        tc.evaluate(model, test.X, test.U, N=test.N)
+    with pytest.raises(ValueError, match="u_ns must have shape"):
+        tc.evaluate(model, test.X, test.U, u_ns=test.u_ns[:10])
+    with pytest.raises(ValueError, match="log_dir=True"):
+        plain = tc.learn_constraints(train.X, train.U, max_rank=1)
+        tc.evaluate(plain, test.X, test.U, u_ns=test.u_ns, log_dir=True)
