@@ -1,5 +1,6 @@
 """The L-BFGS solver (torch_constraints.solvers.lbfgs) in learning runs: Alg. 2 on the toy
-system, and float32 (its best finite iterate is returned)."""
+system, and float32 (its best finite iterate is returned); what every solver must do:
+test_contract.py."""
 
 import numpy as np
 import pytest

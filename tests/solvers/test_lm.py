@@ -1,5 +1,5 @@
 """The batched Levenberg–Marquardt solver (torch_constraints.solvers.lm) treats its problems
-independently."""
+independently, to the iteration (what every solver must do: test_contract.py)."""
 
 import torch
 
