@@ -8,7 +8,6 @@ import torch
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
-from torch_constraints.systems.planar_arm import PlanarArm
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 
@@ -50,6 +49,7 @@ def test_save_on_cuda_load_on_cpu(tmp_path, data):
 
 
 def test_algorithm1_and_large_n_path_on_cuda():
+    from torch_constraints.systems.planar_arm import PlanarArm
 
     arm = PlanarArm(device="cuda")
     d = arm.generate("xz", 60, 50, seed=0)  # 3 000 points: selection on a subsample
