@@ -11,7 +11,7 @@ def sum_last(x: Tensor, keepdim: bool = False) -> Tensor:
 
     The value is the same (torch adds so few elements in order; ``tests/test_objectives_metrics``
     checks it) at a fraction of the cost: the reduction kernel is slow on many short rows
-    (eq. 6 at Table I's 2 400 step-1 candidates: 30 -> 14 ms per linearisation).
+    (design notes, "sum_last / one-row projections").
     """
     n = x.shape[-1]
     if n == 0 or n > 4:
@@ -29,9 +29,8 @@ def mv(M: Tensor, v: Tensor) -> Tensor:
 
 
 # Batched CPU LU factorisations of matrices larger than this run concurrently, one LAPACK call
-# per thread, and MKL's getrf is not safe so (pytorch/pytorch#142815, open): with
-# ``torch.set_num_threads(2)`` a batch of 200 x 200 systems failed ("Parameter 6 was incorrect
-# on entry to DLASWP") and one of 150 x 150 hung on this project's machines.
+# per thread, and MKL's getrf is not safe so (pytorch/pytorch#142815, open): with several torch
+# threads such batches can fail or hang (design notes, "Serial LU above 14x14 (pytorch#142815)").
 _LU_SERIAL_ABOVE = 14
 
 

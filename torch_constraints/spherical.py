@@ -131,7 +131,8 @@ def last_row(rows: Tensor) -> Tensor:
     R = rows.shape[-1]
     eye = torch.eye(R, dtype=rows.dtype, device=rows.device)
     Pp = eye - rows.transpose(-1, -2) @ rows  # (..., R, R), symmetric
-    # longest projected axis (argmax on the strided diagonal view is 10x slower)
+    # longest projected axis (argmax on a contiguous copy: on the strided diagonal view it is
+    # slower; design notes, "Contiguous argmax in last_row")
     k = Pp.diagonal(dim1=-2, dim2=-1).contiguous().argmax(-1, keepdim=True)
     v = torch.gather(Pp, -1, k[..., None].expand(*Pp.shape[:-1], 1)).squeeze(-1)
     return v / v.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(v.dtype).tiny)

@@ -18,8 +18,8 @@ def project(Lam: Tensor, v: Tensor) -> Tensor:
     """``Lam^T Lam v`` per point (``A^+ A v`` for orthonormal rows ``Lam (..., s, R)``).
 
     One row (``s = 1``, the usual first row), ``R <= 4``: ``lam (lam . v)`` by products and
-    sequential adds, the matmuls' value to the bit (tested) at a quarter of their time (two
-    batched 1 x R products per point were 2 ms of a toy row solve's 375 x 150 points)."""
+    sequential adds, the matmuls' value to the bit (tested) and cheaper than two batched
+    ``1 x R`` products per point (design notes, "sum_last / one-row projections")."""
     if Lam.shape[-2] == 1 and Lam.shape[-1] <= 4:
         lam = Lam[..., 0, :]
         return sum_last(lam * v, keepdim=True) * lam

@@ -6,7 +6,8 @@ SolveInfo)`` on a :class:`BasisLeastSquares` problem of ``B`` independent proble
 
 * ``"lm"`` — :class:`LevenbergMarquardt`, the paper's optimiser, batched: every problem keeps
   its own damping, step acceptance and convergence test (Nielsen's damping update with
-  Marquardt's diagonal scaling, as in MINPACK).
+  Marquardt's diagonal scaling, as in MINPACK); the default (design notes, "Default solver:
+  Levenberg–Marquardt").
 * ``"lbfgs"`` — :class:`LBFGS`, ``torch.optim.LBFGS`` with a strong-Wolfe line search, run per
   problem (one shared line search over a sum of problems would couple them), with the
   objective rescaled between rounds so that torch's absolute curvature threshold

@@ -66,9 +66,9 @@ def levenberg_marquardt(
     # The iteration state lives on a working set of problems (``pos``: their indices, ``None``:
     # all); ``live`` marks its members still iterating. A problem's result goes to ``w`` and
     # ``cost`` when it stops; the working set shrinks to the live members only once a fifth of
-    # it has stopped (a gather costs about a third of an iteration), so stopped members take
-    # a few extra steps that are discarded. The problems are independent: the same iterates
-    # as solving each alone.
+    # it has stopped (a gather costs a good part of an iteration; design notes, "LM work arrays
+    # and Gauss–Newton assembly"), so stopped members take a few extra steps that are discarded.
+    # The problems are independent: the same iterates as solving each alone.
     work, pos, live = problem, None, torch.isfinite(cost)
     state = (w.clone(), g, H, cost.clone(), mu, nu, scale, floor)
     del H
@@ -141,8 +141,8 @@ def levenberg_marquardt(
 
 class _LMBuffers:
     """Work arrays of one LM working set, reused across iterations: fresh ``(B, D, D)``
-    arrays each iteration are fresh pages for the kernel to fault in and zero (Table I's step
-    1: 2 400 problems, 20 MB per array, about 14 000 page faults per iteration before)."""
+    arrays each iteration are fresh pages for the kernel to fault in and zero (design notes,
+    "LM work arrays and Gauss–Newton assembly")."""
 
     def __init__(self, H: Tensor):
         self.shape = H.shape

@@ -121,7 +121,7 @@ class BasisLeastSquares:
                 r, G = self._weighted(r, sl), self._weighted_jac(G, sl)
                 cost += 0.5 * r.square().sum((-1, -2))
                 L = G.shape[-2]
-                # sum_l r_l G_lk; one term (eq. 6): a product, not 360 000 1x1 matmuls (3 -> 1 ms)
+                # sum_l r_l G_lk; one term (eq. 6): a product, not one 1x1 matmul per point
                 rG = r * G[..., 0, :] if L == 1 else (r[..., None, :] @ G).squeeze(-2)
                 g += beta.transpose(1, 2) @ rG
                 if L <= K:
@@ -201,8 +201,8 @@ def _add_gauss_newton(H: Tensor, beta: Tensor, G: Tensor, add: bool = True) -> N
 
     ``J`` is formed a block of problems at a time (about :data:`_BLOCK_BYTES`), one strided
     product per ``(l, k)``: the same products and sums as one broadcast over all problems, but
-    the block stays in cache and its buffer is reused instead of page-faulting a fresh 100 MB
-    array each call (measured on Table I's step 1: 41 -> 16 ms per call, most of step 1).
+    the block stays in cache and its buffer is reused instead of page-faulting a fresh array of
+    the whole batch each call (design notes, "LM work arrays and Gauss–Newton assembly").
     """
     B, n, M = beta.shape
     L, K = G.shape[-2:]
