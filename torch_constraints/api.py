@@ -88,8 +88,9 @@ def learn_constraints(
         refine: ``"none"`` (Algorithm 2 as written) or ``"eq10"``: problems whose learnt
             constraint is constant (Alg. 2, rank between 1 and ``Q - 1``) are then refitted by
             eq. (10) minimised jointly over ``u~_ns`` (same number of RBFs; width and placement
-            by leave-one-out eq. 10) and ``A~``, in closed form, at the rank step 3 chose;
-            ``model.train_info.refined`` says which problems were refitted.
+            by leave-one-out eq. 10) and ``A~``, in closed form, at the rank step 3 chose
+            (design notes, "Joint refit (refine='eq10')"); ``model.train_info.refined`` says
+            which problems were refitted.
         **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options.
 
     Returns:
@@ -97,10 +98,11 @@ def learn_constraints(
 
     Performance:
         one problem of a few hundred points is thousands of tiny tensor operations: on a
-        machine with few cores ``torch.set_num_threads(1)`` makes it faster. Independent
-        problems batched as ``(B, N, P)`` are solved together; a large batch is split over
-        torch's threads, each part one batched solve with one torch thread (``workers=``
-        option of the :class:`~torch_constraints.Trainer`; ``workers=1`` keeps one solve).
+        machine with few cores ``torch.set_num_threads(1)`` makes it faster (design notes,
+        "One torch thread for one small problem"). Independent problems batched as
+        ``(B, N, P)`` are solved together; a large batch is split over torch's threads, each
+        part one batched solve with one torch thread (``workers=`` option of the
+        :class:`~torch_constraints.Trainer`; ``workers=1`` keeps one solve).
 
     Example:
         >>> import torch_constraints as tc

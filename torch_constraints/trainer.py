@@ -69,7 +69,8 @@ class Trainer:
         objective: ``"eq8"`` (default; eq. 12 with features) or ``"eq10"`` to fit rows; the
             rank is always chosen by eq. (10). Eq. (8) is Algorithm 2's: with eq. (10) the best
             *single* row of a rank-2 constraint follows the data's task motion, which is not a
-            smooth function of the state.
+            smooth function of the state (design notes, "Eq. (8) rows, last row refitted by
+            eq. (10)").
         row_model: ``"auto"`` picks, per problem, constant, "mixed" or state-dependent rows by
             held-out eq. (10) (:meth:`~torch_constraints.learn.selection.RowSelection.choose`);
             ``"constant"``, ``"mixed"`` (rows constant except the last kept one) or ``"rbf"``
@@ -77,8 +78,9 @@ class Trainer:
         row_ridge: weight ``r`` of the penalty ``r N sum ||W - mean W||^2`` pulling the RBF
             weights of state-dependent row angles towards a constant, or ``"auto"``: per
             problem, the one of :data:`~torch_constraints.learn.selection.AUTO_ROW_RIDGES`
-            whose rows give the lower held-out eq. (10).
-        row_select_ratio, mixed_select_ratio: thresholds of the row-model choice.
+            whose rows give the lower held-out eq. (10) (design notes, "Row ridge (auto)").
+        row_select_ratio, mixed_select_ratio: thresholds of the row-model choice (design notes,
+            "Row model selection thresholds (mixed_select_ratio, row_select_ratio)").
         solver: ``"lm"`` (batched Levenberg–Marquardt, default), ``"lbfgs"``, or a
             :class:`~torch_constraints.solvers.Solver`.
         ns_restarts, row_restarts: starts per optimisation (the best is kept).
@@ -90,17 +92,19 @@ class Trainer:
         select_iter: iteration bound of the step-1 fits that only rank candidates.
         select_keep: ``None`` (default): every step-1 candidate gets ``select_iter`` iterations.
             An int ``k``: successive halving — all get ``select_iter // 3``, then only each
-            problem's ``k`` best by held-out eq. (6) continue to ``select_iter``.
+            problem's ``k`` best by held-out eq. (6) continue to ``select_iter`` (design notes,
+            "Step-1 selection budget (select_iter, select_keep)").
         select_points: model selection (step-1 width and start, row model) uses a seeded
             subsample of this many points (whole groups) when ``N`` is larger; final fits use
-            all points. ``None``: always all points.
+            all points. ``None``: always all points. Keep it large against the basis (design
+            notes, "Subsampled model selection (select_points)").
         polish_iter: iteration bound of those final fits on all points.
         ns_folds: ``1`` (one split with ``val_frac`` held out) or the number of folds of the
             cross-validation that ranks step-1 candidates.
         groups: optional ``(N,)`` integer labels (e.g. the trajectory of each point): the
             held-out points of every model selection are then whole groups. Use it for
             trajectory data: neighbours in time look alike, so a random split rewards fits of
-            ``u`` itself as ``u_ns``.
+            ``u`` itself as ``u_ns`` (design notes, "Validation by groups").
         seed: seeds k-means, restarts and the validation split.
         progress: show tqdm bars: step 1's final solve, rank steps and the iterations of every
             final row solve.
@@ -110,13 +114,14 @@ class Trainer:
             with one torch thread (:mod:`~torch_constraints.learn.parallel`); ``"auto"``: on the
             CPU, torch's intra-op thread count for batches of at least
             :data:`~torch_constraints.learn.parallel.SPLIT_MIN_PROBLEMS` problems per thread,
-            else ``1``. Torch's thread count is lowered for the call and restored after.
+            else ``1``. Torch's thread count is lowered for the call and restored after (design
+            notes, "Threads: splitting a batch").
         refine: ``"none"`` (default: Algorithm 2 as written) or ``"eq10"``: after the rank is
             chosen, every problem whose kept rows are all constant (Alg. 2, ``u_ns`` learnt by
             step 1, rank between 1 and ``Q - 1``) is refitted by minimising eq. (10) jointly
             over ``u_ns`` (the same number of RBFs) and the constant ``A``, in closed form
-            (:class:`~torch_constraints.learn.refine.JointRefit`); ``train_info.refined``
-            says which problems were refitted.
+            (:class:`~torch_constraints.learn.refine.JointRefit`; design notes, "Joint refit
+            (refine='eq10')"); ``train_info.refined`` says which problems were refitted.
     """
 
     def __init__(

@@ -1,12 +1,12 @@
 """A batch of independent problems split over threads, and the parts' results joined.
 
 A solve is thousands of small ops; torch's intra-op threads split each op and wait on one
-another, while parts of the batch run whole solves side by side (design notes, "Threads").
-The problems are independent and every random draw is the same for each problem, so each part
-computes what the whole batch computes for its problems: to the bit while every solve fits in
-one chunk of points (:func:`~torch_constraints.solvers.one_chunk`) and parts hold two or more
-problems; to rounding otherwise (other chunks, or torch's single-matrix kernels for a part of
-one).
+another, while parts of the batch run whole solves side by side. The problems are independent
+and every random draw is the same for each problem, so each part computes what the whole batch
+computes for its problems: to the bit while every solve fits in one chunk of points
+(:func:`~torch_constraints.solvers.one_chunk`) and parts hold two or more problems; to rounding
+otherwise (other chunks, or torch's single-matrix kernels for a part of one), which Algorithm 2's
+state-dependent rows can amplify (design notes, "Threads: splitting a batch").
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ from .record import TrainInfo
 __all__ = ["SPLIT_MIN_PROBLEMS", "Fit", "n_workers", "run_split", "join_fits"]
 
 #: ``workers="auto"`` splits a batch over threads from this many problems per thread (smaller
-#: batches are many tiny ops, and two Python threads then wait on each other for the GIL)
+#: batches are many tiny ops, and two Python threads then wait on each other for the GIL;
+#: design notes, "Threads: splitting a batch")
 SPLIT_MIN_PROBLEMS = 16
 
 

@@ -132,9 +132,10 @@ class RankGrowth:
 
         Eq. (8) (12) hardly tells apart the directions of a row space (Fig. 3a: each costs
         ~0), and the one it picks may miss ``u_ts``, so that eq. (10) does not fall although
-        the row is real (the arm near a singularity with task-space ``b``). Only the first row:
-        at later ranks an eq. (10) row also fits the errors of the rows before it and would
-        overestimate the rank.
+        the row is real (the arm near a singularity with task-space ``b``; design notes,
+        "Retry of a rejected first row by eq. (10)"). Only the first row: at later ranks an
+        eq. (10) row also fits the errors of the rows before it and would overestimate the
+        rank.
         """
         label = f"rows/{model.label}/row0/retry_eq10"
         prev = data.Uns.new_zeros(data.B, data.N, 0, data.R)
@@ -157,7 +158,8 @@ class RankGrowth:
 
         Eq. (8) fits the rows (a single row of a rank-2 constraint is ill-posed under eq. 10),
         but once the rank is known the last row is well-posed under eq. (10), which also uses
-        ``u_ts``. Returns the new list of row weights."""
+        ``u_ts`` (design notes, "Eq. (8) rows, last row refitted by eq. (10)"). Returns the new
+        list of row weights."""
         weights = list(weights)
         rank = active.sum(1)
         state_dependent = model != RowModel.CONSTANT
@@ -235,7 +237,8 @@ class RankGrowth:
         the ``S`` eigenvectors of ``D`` with the smallest eigenvalues, and eq. (10) after ``S``
         rows is ``tr(C_ts) + lambda_1 + ... + lambda_S``: the greedy row-by-row search with the
         last row refined by eq. (10) reaches the same optimum (the eigenvectors nest), one
-        eigendecomposition instead of restarted solves. The rank rule is :meth:`grow`'s.
+        eigendecomposition instead of restarted solves (design notes, "Closed-form constant
+        rows"). The rank rule is :meth:`grow`'s.
         """
         Uns, Uts = data.Uns, data.Uts
         B = data.B

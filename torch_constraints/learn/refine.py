@@ -18,7 +18,8 @@ __all__ = ["JointRefit", "REFINE_WIDTHS"]
 
 #: RBF width factors (times the mean distance between centres) the refit chooses among by
 #: leave-one-out eq. (10), for both grid placements where there is a grid. Wide widths make
-#: the normalised basis near-polynomial, which smooth policies want; the toy's sinusoid ~0.4.
+#: the normalised basis near-polynomial, which smooth policies want; rougher ones want narrow
+#: widths (design notes, "Joint refit (refine='eq10')").
 REFINE_WIDTHS = (0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
 
 
@@ -40,7 +41,8 @@ def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
     ``groups`` leave-one-group-out, ``r_g + Ub_g (I - Ub_g^T Ub_g)^-1 Ub_g^T r_g``.
 
     ``Ub``: the ``Q`` of ``beta = Q R``, untruncated — these residuals only rank candidate
-    bases (the final fit truncates, :func:`hat_basis`)."""
+    bases (the final fit truncates, :func:`hat_basis`), and choose as the truncated basis does
+    (design notes, "Joint refit (refine='eq10')")."""
     Ub = torch.linalg.qr(beta)[0]
     R = U - Ub @ (Ub.transpose(1, 2) @ U)
     if groups is None:
@@ -109,7 +111,7 @@ class JointRefit:
         lowest sum of those ``Q - S`` eigenvalues (held-out eq. 10; whole ``groups`` left out
         when given; on the model-selection points ``sub`` when given). Why: with ``u_ns`` from
         eq. (6), the row follows eq. (6)'s weakly determined rotation of the whole ``u_ns``
-        field (design notes, "Joint refit").
+        field (design notes, "Joint refit (refine='eq10')").
         """
         B, N, Q = Un.shape
         rank = cmodel.active.sum(1)

@@ -18,7 +18,7 @@ from .splits import split_masks
 __all__ = ["RowSelection", "merge", "AUTO_ROW_RIDGES"]
 
 #: ridges ``row_ridge="auto"`` chooses between per problem by held-out eq. (10): none, and one
-#: that helps Algorithm 2 on the arm but stops fast-turning rows (design notes, "Row ridge")
+#: that helps Algorithm 2 on the arm but stops fast-turning rows (design notes, "Row ridge (auto)")
 AUTO_ROW_RIDGES = (0.0, 1e-4)
 
 
@@ -86,7 +86,8 @@ class RowSelection:
         state-dependent rows against the best so far (constant rows compared at the same
         rank: one that cannot fit a row at all stops early, and its lower rank is no
         evidence). A mild gain is no evidence: smooth errors of ``u_ns`` are followed by RBF
-        rows and generalise to held-out points. Deciding per constraint, not per row: one row
+        rows and generalise to held-out points (design notes, "Row model selection thresholds
+        (mixed_select_ratio, row_select_ratio)"). Deciding per constraint, not per row: one row
         of a rank-2 constraint is ill-posed, and its held-out eq. (10) says little about the
         constraint.
         """
@@ -128,7 +129,7 @@ class RowSelection:
 
         The ridges' grows are one batched grow of copies of the problems (one per ridge) where
         that splits every solve's points into the same chunks as a grow per ridge would: the
-        same values, a fraction of the solver calls.
+        same values, fewer solver calls (design notes, "Row ridge (auto)").
         """
         if self.row_ridge != "auto":
             return self.growth.grow(replace(train, ridge=self.row_ridge), S_max, model, recorder, va), None

@@ -28,7 +28,8 @@ AUTO_KMEANS_SIZES = (10, 20, 50, 100)
 def normalise(U: Tensor) -> tuple[Tensor, Tensor]:
     """``U / scale`` and ``scale (B,)``, the RMS of each problem's ``U`` (> 0, checked by the
     API), taken in a power-of-two unit (exact) where squares of ``U`` would under- or overflow.
-    Learning runs in these units so that its tolerances are scale-free."""
+    Learning runs in these units so that its tolerances are scale-free (design notes,
+    "Normalised units")."""
     unit = length_unit(U.abs().amax((-1, -2)))
     scale = (U / unit[:, None, None]).square().sum(-1).mean(-1).sqrt() * unit
     return U / scale[:, None, None], scale
@@ -49,7 +50,7 @@ def _energy(beta: Tensor, W: Tensor, w: Tensor) -> Tensor:
 def _lose_collapsed(score: Tensor, energy: Tensor) -> Tensor:
     """``score (B, K)`` of candidates with ``inf`` for fits that collapsed towards the trivial
     minimiser ``u_ns -> 0`` (under a quarter of the median candidate's energy), unless every
-    candidate of the problem did."""
+    candidate of the problem did (design notes, "Collapsed fits lose")."""
     collapsed = energy < 0.25 * energy.median(1, keepdim=True).values
     return torch.where(collapsed & ~collapsed.all(1, keepdim=True), math.inf, score)
 
@@ -101,7 +102,8 @@ class Step1:
         (weights ``w``), ``R - 1`` perturbations of it, and regressions of ``U`` projected on
         ``Q`` directions (``Q = 2``: evenly spaced angles; else seeded random subspaces of
         dimension ``1..Q-1``). A projection start is exact for a constant constraint whose null
-        space it hits, and it reaches basins that perturbing ``W_ls`` does not.
+        space it hits, and it reaches basins that perturbing ``W_ls`` does not (design notes,
+        "Projection starts").
 
         Returns ``W_ls (B, M, Q)`` and all starts ``(B, R + Q, M, Q)``.
         """
@@ -150,7 +152,7 @@ class Step1:
 
         The solve runs in whitened features ``beta T`` (``T = V S^-1`` from the SVD of the
         weighted ``beta``): wide normalised RBFs are nearly collinear, and whitening cuts the
-        iterations and finds better minima (design notes, "Step 1").
+        iterations and finds better minima (design notes, "Whitened eq. (6) solves").
         """
         T, Tinv = _whitening(beta, weight)
         prob = BasisLeastSquares(beta @ T, NullSpaceResidual(Un), Un.shape[-1], weight)
@@ -174,15 +176,17 @@ class Step1:
         distance between centres) is fitted on a training split; per problem, the fit with the
         lowest held-out eq. (6) residual wins and is polished on all points. Held-out, not
         training, residuals decide because eq. (6) has spurious minima that fit the training
-        points *better* than the right solution. Fits that collapse towards the trivial
-        minimiser ``u_ns -> 0`` lose to any that do not.
+        points *better* than the right solution (design notes, "Step 1: held-out selection of
+        width and start"). Fits that collapse towards the trivial minimiser ``u_ns -> 0`` lose
+        to any that do not.
 
         With ``sub`` (point indices, :func:`~torch_constraints.learn.splits.selection_points`)
         the candidates are fitted and ranked on those points only (``groups`` are all points'
         labels); the polish always uses all points. ``polish=False`` returns after ranking
         (the subsample fit, info ``None``).
         """
-        # with a subsample, k-means runs on it too (the centres of a 1e5-point arm set: 5 s)
+        # with a subsample, k-means runs on it too (on all of a large N it is slow; design
+        # notes, "Subsampled model selection (select_points)")
         base = RBFBasis.fit(X if sub is None else X[:, sub], M, self.centres, seed=self.seed)
         Xa, Ua = X, Un
         if sub is not None:
