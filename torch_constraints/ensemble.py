@@ -2,12 +2,13 @@
 
 Algorithm 2's state-dependent rows are fitted by non-convex solves (eq. 8 from restarts) with
 a random validation split and k-means centres, and away from the training states the fit
-that one seed gives can turn anywhere: on the planar arm (Fig. 5, seeds 0-5, three task
-spaces) single models end the replay of the unseen target r' 0.001-0.59 from the
-true-constraint rollout, their six-seed ensembles 0.011-0.027. The fits agree on the training
-states and part ways off them in different directions, so averaging them (bagging over
-seeds) keeps what they share. The average is taken over eq. (3)'s projections, the quantity the
-rows parametrise up to rotations within the row space (which differ from fit to fit).
+that one seed gives can turn anywhere: on the planar arm (Fig. 5) the single models of
+different seeds end the replay of an unseen target anywhere from on to far off the
+true-constraint rollout, their ensembles closer to it (design notes, "Seed ensembles"). The
+fits agree on the training states and part ways off them in different directions, so
+averaging them (bagging over seeds) keeps what they share. The average is taken over eq. (3)'s
+projections, the quantity the rows parametrise up to rotations within the row space (which
+differ from fit to fit).
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@ with ``pytorch-kinematics``, fixing three discrepancies of pytorch-kinematics 0.
 the URDF model that ``yourdfpy`` (and the URDF specification) describe:
 
 * **Precision.** pytorch-kinematics builds the joint origins in float32 even for a
-  float64 chain (errors of 1e-7 to 1e-6 for origins that float32 cannot represent). The
-  origins and axes are replaced by yourdfpy's float64 values, giving agreement with
-  yourdfpy to ~1e-15.
+  float64 chain (errors at float32 resolution for origins that float32 cannot represent). The
+  origins and axes are replaced by yourdfpy's float64 values, so FK agrees with yourdfpy to
+  float64 rounding (design notes, "Float64 joint origins").
 * **Mimic joints.** pytorch-kinematics treats ``<mimic>`` joints as extra free joints.
   Here ``q_mimic = multiplier * q_master + offset`` is applied in FK, and the Jacobian
   gets the chain rule (the mimic column, times the multiplier, is added to the master).

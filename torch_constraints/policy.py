@@ -111,7 +111,8 @@ def _fit_rbf(X, U_ns, Nproj, basis_size, centres, seed, ridge) -> RBFPolicy:
         g += (J * U_ns[:, sl].reshape(B, -1, 1)).sum(1)
     # Ridge relative to the unconstrained (N = I) normal matrix: scale-free, the minimum-norm
     # answer in the unidentified directions, and pi~ -> 0 (not huge) where N~ ~ 0 (a full-rank
-    # A~: relative to H itself the weights grew to 1e15 on a sinusoidal toy trial).
+    # A~: relative to H itself the weights grow without bound; design notes, "Null-space
+    # policy ridge").
     lam = ridge * free.clamp_min(torch.finfo(H.dtype).tiny)
     H = H + lam[:, None, None] * torch.eye(M * Q, dtype=H.dtype, device=H.device)
     W = linear_solve(H, g[..., None])[..., 0].view(B, M, Q)

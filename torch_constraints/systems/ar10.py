@@ -25,7 +25,8 @@ targets lie on that surface (below) so that ``A u = b`` is exactly attainable at
 q4 ~ U[-100, 60] deg, "randomly within its joint limit", in the convention of its hand
 controller, which is not published (its q4 spans 160 deg, twice the URDF's 80 deg of
 ``middle_pip``). Those intervals are its joint limits, so each is mapped affinely and
-order-preserving onto the URDF's ``[lower, upper]`` of the same joint (:func:`paper_to_urdf`):
+order-preserving onto the URDF's ``[lower, upper]`` of the same joint (:func:`paper_to_urdf`;
+design notes, "AR10 joint map"):
 q1 -> ``thumb_rotate`` [0.85, 2.15], q2 -> ``thumb_flex`` [0.34, 1.5], q3 -> ``middle_mcp``
 [0.17, 1.57], q4 -> ``middle_pip`` [0.17, 1.57] rad. A uniform draw stays uniform: start states
 are uniform in the URDF's joint limits (the orientation of the map, unknowable from the paper,
@@ -34,25 +35,23 @@ does not change that distribution).
 **Remote** (:class:`Remote`, wrist frame, metres). The hand is palm-down over a remote lying
 on a table: the palm normal (+y) points at the remote, whose button face is the plane
 ``y = 0.075`` (facing the palm, -y), 0.055 x 0.15 (x in [-0.06, -0.005], z in [0.06, 0.21], long
-side along the fingers), 0.018 thick (y in [0.075, 0.093]). Checked by FK over the joint limits:
-the thumb tip spans y in [0.034, 0.092] and can touch that plane along a curve across the
-remote (for thumb_rotate from about 0.94 to 2.15 rad), the middle tip (which moves in the
-plane x = -0.026) along a curve on the remote's long axis. Collisions are not modelled (the
-middle tip's path to its comfort posture may cross the face). The thumb's buttons lie on the
-thumb curve (:meth:`AR10Hand.thumb_on_face`): temperature *down* at ``thumb_rotate = 1.35``
-(centre (-45.7, 75.0, 110.3) mm) and *up* at ``thumb_rotate = 1.75`` (centre (-17.7, 75.0,
-102.7) mm), 29.0 mm apart.
+side along the fingers), 0.018 thick (y in [0.075, 0.093]). Checked by FK over the joint limits
+(design notes, "AR10 remote, buttons and targets"): the thumb tip can touch that plane along
+a curve across the remote, the middle tip (which moves in a plane of constant x) along a curve
+on the remote's long axis. Collisions are not modelled (the middle tip's path to its comfort
+posture may cross the face). The thumb's buttons lie on the thumb curve
+(:meth:`AR10Hand.thumb_on_face`): temperature *down* at ``thumb_rotate = 1.35`` and *up* at
+``thumb_rotate = 1.75`` (their centres: :attr:`Remote.buttons`).
 
 **Targets** (Fig. 6, top row: the demonstrations decrease the temperature): a random point of
 the remote that the thumb tip can press, on the "down" side of the keypad: uniform in
-``thumb_rotate`` over [1.18, 1.55] rad on the thumb curve, i.e. x in [-59.7, -31.3] mm: from
-the remote's thumb-side edge (x = -60 mm) to the midpoint between the buttons. The *up* button
-(x = -17.7 mm) is the unseen task of Sec. IV-C's generalisation, 13.6 mm beyond the nearest
-training target.
+``thumb_rotate`` over [1.18, 1.55] rad on the thumb curve: from the remote's thumb-side edge
+(x = -0.06) to the midpoint between the buttons. The *up* button, beyond the nearest training
+target, is the unseen task of Sec. IV-C's generalisation.
 
-**Comfort posture** of the middle finger: ``middle_mcp = 0.9`` rad and the ``middle_pip``
-(1.090 rad) that puts its tip on the face, at (-26.0, 75.0, 145.9) mm (mid-remote, 36 mm past
-the buttons along z). Thumb part of ``q*``: the middle of its limits (removed by ``N``).
+**Comfort posture** of the middle finger: ``middle_mcp = 0.9`` rad and the ``middle_pip`` that
+puts its tip on the face (mid-remote, past the buttons along z). Thumb part of ``q*``: the
+middle of its limits (removed by ``N``).
 
 Choices not given in the paper: ``dt = 0.05``, 50 steps per trajectory (2.5 time units), gain
 ``~ U[1, 3]`` per trajectory, ``L = I``. ``A u = b`` shrinks the thumb tip's distance to the

@@ -17,12 +17,12 @@ controlled coordinates, target ``r*`` drawn once per trajectory) and the null-sp
 Choices not given in the paper: link lengths 1, 1, 0.5 (in the URDF); ``gain = 1`` and
 ``dt = 0.05``: ``A u = b`` makes the controlled coordinates' error shrink by about
 ``1 - gain*dt = 0.95`` per step, so 50 steps cover ~92% of the way to the target
-(``0.95**50 ~ 0.077``), and the joint motion per step stays small (mean ~0.02 rad), well
-inside Euler's stability range (``gain * dt < 2``). Joint limits are not enforced.
-Why not ``dt = 0.1`` (99.5% of the way): the arm then spends its last ~20 steps almost at
-rest, where ``u_ns = N pi ~ 0`` carries no information on ``N`` while NPPE (eq. 15, weighted
-by ``pi``, which is large there) is dominated by exactly those points: Algorithm 2's test
-NPPE rose 3-20x (planar-arm rows of ``experiments/results/table2.md``, which reports both).
+(``0.95**50 ~ 0.077``), and the joint motion per step stays small, well inside Euler's
+stability range (``gain * dt < 2``). Joint limits are not enforced.
+Why not ``dt = 0.1`` (99.5% of the way): the arm then spends the end of every trajectory
+almost at rest, where ``u_ns = N pi ~ 0`` carries no information on ``N`` while NPPE (eq. 14,
+weighted by ``pi``, which is large there) is dominated by exactly those points, and
+Algorithm 2's test NPPE rises (design notes, "Δt of the planar arm data").
 """
 
 from __future__ import annotations
