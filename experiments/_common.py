@@ -1,17 +1,37 @@
-"""Shared helpers of the experiment scripts: evaluation on test data and Markdown output."""
+"""The one module the experiment scripts share (no script imports another script).
+
+Helpers (evaluation on test data, Markdown output, ``parse_args`` with ``--threads`` and
+``--results-dir``, timing, the machine), and the set-ups that more than one script uses: the
+planar arm's data and Fig. 5's learning and rollouts (``table2.py``, ``fig5.py`` and the
+investigations built on them), the AR10 hand's settings and rollouts (``ar10.py``,
+``learnt_policy.py``).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import platform
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
 import torch_constraints as tc
+from torch_constraints import control
+from torch_constraints.objectives import eq6_residual
 
-RESULTS = Path(__file__).resolve().parent / "results"
+if TYPE_CHECKING:  # imported where used: the toy scripts need no kinematics
+    from torch_constraints.systems.ar10 import AR10Hand
+    from torch_constraints.systems.planar_arm import PlanarArm
+
+#: The committed results (``experiments/results/``): where the scripts write unless given
+#: ``--results-dir``. Scripts write through :func:`write` and :func:`result_path` only.
+COMMITTED_RESULTS = Path(__file__).resolve().parent / "results"
+_results_dir = COMMITTED_RESULTS
+NAN = math.nan
 
 
 def evaluate(model: tc.LearnedConstraints, test) -> dict[str, torch.Tensor]:
@@ -55,33 +75,71 @@ def machine() -> str:
     return f"{cpu} {simd}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
 
 
+def results_dir() -> Path:
+    """The folder this run writes its results files to: ``--results-dir``, else
+    ``experiments/results`` (the committed results)."""
+    return _results_dir
+
+
+def result_path(name: str) -> Path:
+    """Path of the results file ``name`` in :func:`results_dir` (the folder is created)."""
+    _results_dir.mkdir(parents=True, exist_ok=True)
+    return _results_dir / name
+
+
 def write(name: str, text: str) -> Path:
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / name
+    path = result_path(name)
     path.write_text(text)
     print(f"wrote {path}")
     return path
 
 
 def parse_args(ap: argparse.ArgumentParser, argv, threads: int) -> argparse.Namespace:
-    """``ap.parse_args(argv)`` with ``--threads`` added and applied (``torch.set_num_threads``).
+    """``ap.parse_args(argv)`` with ``--threads`` and ``--results-dir`` added and applied
+    (``torch.set_num_threads``; the folder of :func:`write` and :func:`result_path`).
 
-    The default is the thread count the committed results file was made with: results change
-    at the rounding level with it, and Algorithm 2's arm rows follow such changes chaotically
-    (README, `fig5_sensitivity.md`), so the command a results file names reproduces it only
-    with the same count — whatever the machine's core count.
+    The default of ``--threads`` is the thread count the committed results file was made with:
+    results change at the rounding level with it, and Algorithm 2's arm rows follow such changes
+    chaotically (README, `fig5_sensitivity.md`), so the command a results file names reproduces
+    it only with the same count — whatever the machine's core count.
     """
+    global _results_dir
     ap.add_argument(
         "--threads",
         type=int,
         default=threads,
         help=f"torch threads (default {threads}: as the committed results)",
     )
+    ap.add_argument(
+        "--results-dir",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write the results files here (default: experiments/results, the committed ones)",
+    )
     args = ap.parse_args(argv)
     if args.threads < 1:
         ap.error(f"--threads must be at least 1, got {args.threads}")
     torch.set_num_threads(args.threads)
+    _results_dir = COMMITTED_RESULTS if args.results_dir is None else args.results_dir.resolve()
     return args
+
+
+def machine_probe() -> tuple[float, float]:
+    """How fast this machine is right now, library-independent: dense float64 GFLOP/s (batched
+    32x150 @ 150x32 products, the size of a step-1 Gauss-Newton matrix) and microseconds per
+    small torch op (Python dispatch). Shared machines drift 2x within an hour: the probe,
+    taken before and after, says how to read the other figures."""
+    A = torch.rand(400, 32, 150, dtype=torch.float64)
+    with Timer() as t:
+        for _ in range(20):
+            A @ A.transpose(1, 2)
+    gflops = 20 * 400 * 2 * 32 * 32 * 150 / t.seconds / 1e9
+    x = torch.rand(16, dtype=torch.float64)
+    with Timer() as t:
+        for _ in range(20000):
+            x = x * 1.0
+    return gflops, t.seconds / 20000 * 1e6
 
 
 def state_dependent_data():
@@ -100,3 +158,191 @@ def warm_up() -> None:
     tc.learn_constraints(
         X, torch.randn(40, 2, generator=g_, dtype=torch.float64), ns_basis=4, constraint_basis=4
     )
+
+
+class Batch:
+    """B data sets stacked along a leading batch dimension (``X, U, N, pi, u_ns, u_ts``), and
+    ``q0 (B * n_traj, D)``: the start states of all their trajectories."""
+
+    def __init__(self, datas):
+        for key in ("X", "U", "N", "pi", "u_ns", "u_ts"):
+            setattr(self, key, torch.stack([getattr(d, key) for d in datas]))
+        self.q0 = torch.cat([d.q_traj[:, 0] for d in datas])
+
+
+# ----------------------------------------------------------------- planar arm (§IV-B)
+#: One data set of the planar arm: trajectories x steps (Table II and Fig. 5; paper §IV-B).
+ARM_N_TRAJ, ARM_N_STEPS = 50, 50
+#: Table II's row names and its NPPE means (x 1e-2: learn a, learn lambda), the paper's.
+TABLE2_LABEL = {"xz": "Λ(x,z)", "xpsi": "Λ(x,ψ)", "zpsi": "Λ(z,ψ)"}
+TABLE2_PAPER_NPPE_MEAN = {"xz": (3.54, 0.30), "xpsi": (7.79, 0.32), "zpsi": (2.80, 0.24)}
+
+#: Fig. 5: the seed of its training set (the test set: seed + 1), task-space names, the
+#: criterion ("within 2 % of the reach").
+FIG5_SEED = 0
+FIG5_LABEL = {"xz": "(x, z)", "xpsi": "(x, ψ)", "zpsi": "(z, ψ)"}
+REACH = 2.5  # l1 + l2 + l3 of urdf/planar_3link.urdf
+FIG5_CRITERION = 0.02 * REACH  # "within 2 % of the reach"
+#: Left panel: the paper's r* = (1, 0) for (x, z); for the psi task spaces the target of
+#: training trajectory 0 (see fig5.md). Right panel: the new target r' — the paper's
+#: (-1, 2) for (x, z); with psi, psi' = pi/2 (pointing straight up), with x' = -1 / z' = 2.
+FIG5_NEW_TARGET = {
+    "xz": (-1.0, 2.0, NAN),
+    "xpsi": (-1.0, NAN, math.pi / 2),
+    "zpsi": (NAN, 2.0, math.pi / 2),
+}
+FIG5_PAPER_TRAIN_TARGET = {"xz": (1.0, 0.0, NAN)}
+
+
+def task_index(selection: str) -> list[int]:
+    from torch_constraints.systems.planar_arm import selection_rows
+
+    rows = selection_rows(selection)
+    return [i for i in range(3) if rows[:, i].abs().sum() > 0]
+
+
+def rollout_targets(selection: str, train) -> torch.Tensor:
+    """(2, 3) targets of Fig. 5's two rollouts: the training one (the paper's, else that of
+    training trajectory 0) and the new r'; coordinates the task space does not control are NaN."""
+    t_train = torch.tensor(
+        FIG5_PAPER_TRAIN_TARGET.get(selection, train.r_target[0].tolist()), dtype=torch.float64
+    )
+    if selection not in FIG5_PAPER_TRAIN_TARGET:
+        t_train[[j for j in range(3) if j not in task_index(selection)]] = NAN
+    return torch.stack([t_train, torch.tensor(FIG5_NEW_TARGET[selection], dtype=torch.float64)])
+
+
+def learn_fig5(
+    arm: PlanarArm, selection: str, method: str, train, cache: Path | None, quick: bool = False, seed: int = 0
+):
+    """(model, seconds, loaded) — Fig. 5's Algorithm 2 (``learn a``) or 1 (``learn λ``), paper
+    settings (``quick``: 16/8 RBFs, a smoke test of the script only); ``seed`` of
+    learn_constraints. With ``cache`` (a folder) the model is loaded from it or saved there."""
+
+    def phi(X):  # candidate rows: the task Jacobian, rows x, z, psi
+        return arm.task(X)[1]
+
+    feats = phi if method == "learn λ" else None
+    path = (
+        None
+        if cache is None
+        else cache / f"fig5_{selection}_{'lambda' if feats else 'a'}{f'_seed{seed}' if seed else ''}.pt"
+    )
+    if path is not None and path.is_file():  # the learning time of the run that saved it
+        meta = path.with_suffix(".json")
+        secs = json.loads(meta.read_text())["seconds"] if meta.is_file() else float("nan")
+        return tc.load(path, features=feats), secs, True
+    groups = train.traj  # validation splits hold out whole trajectories
+    with Timer() as t:
+        if feats is None:
+            m_ns, m_a = (16, 8) if quick else (100, 50)
+            model = tc.learn_constraints(
+                train.X,
+                train.U,
+                ns_basis=m_ns,
+                constraint_basis=m_a,
+                centres="kmeans",
+                groups=groups,
+                seed=seed,
+            )
+        else:
+            m_ns, m_l = (16, 8) if quick else (100, 16)
+            model = tc.learn_constraints(
+                train.X,
+                train.U,
+                features=phi,
+                ns_basis=m_ns,
+                constraint_basis=m_l,
+                centres="kmeans",
+                groups=groups,
+                seed=seed,
+            )
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model.save(path)
+        path.with_suffix(".json").write_text(json.dumps({"seconds": t.seconds}))
+    return model, t.seconds, False
+
+
+def learnt_policy(arm: PlanarArm, model, method: str, target: torch.Tensor, null_policy=None):
+    """Fig. 5's learnt law; ``null_policy`` defaults to the true pi (the paper's replay)."""
+    pi = arm.null_space_policy if null_policy is None else null_policy
+    if method == "learn λ":  # form (a): b' = Lam~ K (r' - r), u = A~^+ b' + N~ pi
+        return control.selection_policy(model, arm.task, target, arm.gain, pi)
+    # form (b): u = (I - N~) J^+ K (r' - r) + N~ pi
+    return control.projected_policy(model, arm.task, target, arm.gain, pi)
+
+
+def true_policy(arm: PlanarArm, selection: str, target: torch.Tensor):
+    """Fig. 5's true law ``A^+ b' + N pi``."""
+    from torch_constraints.systems.planar_arm import selection_rows
+
+    return control.selection_policy(
+        selection_rows(selection), arm.task, target, arm.gain, arm.null_space_policy
+    )
+
+
+# ----------------------------------------------------------------- AR10 hand (§IV-C)
+AR10_N_TRAJ, AR10_N_STEPS = 100, 50
+AR10_M_NS, AR10_M_ROWS = 50, 50  # the paper's RBF counts for step 1 and for the rows (§IV-C)
+# select_points=None: model selection on all 5 000 points, as when these results were made
+# (the library's default now subsamples above 2 500 points).
+AR10_ALL = dict(select_points=None)
+#: The library as is; the step-1 setting of the restarts; the rows (``ar10.py``).
+AR10_DEFAULT = dict(ns_basis=AR10_M_NS, constraint_basis=AR10_M_ROWS, centres="kmeans", **AR10_ALL)
+AR10_STEP1 = dict(ns_basis=AR10_M_NS, centres="kmeans", ns_width=2.8, select_iter=100, **AR10_ALL)
+AR10_ROWS = dict(constraint_basis=AR10_M_ROWS, centres="kmeans", **AR10_ALL)
+#: Generalisation rollouts: gain (the middle of the training range), steps (2x the training
+#: length, so that the middle finger, at 5 % per step, settles too), the 2 mm criterion.
+AR10_GAIN_NEW, AR10_ROLL_STEPS, AR10_CRIT = 2.0, 100, 2e-3
+#: Exact eq. (6) fits: relative cost within 10x of the best restart's, or below this.
+AR10_EQ6_EXACT = 1e-8
+
+
+def relative_eq6(U_ns: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
+    """Eq. (6) of ``U_ns (B, N, Q)`` over ``sum ||u||^2``, per problem."""
+    return eq6_residual(U_ns, U, 1e-12).square().sum(-1) / U.square().sum((-1, -2))
+
+
+def step1_restarts(train: Batch, groups, restarts: int):
+    """AR10 step 1 (``AR10_STEP1``) with seeds ``0..restarts-1``; per problem the exact fit
+    (eq. 6 within 10x of the best, or < AR10_EQ6_EXACT) of largest energy ``sum ||u~_ns||^2``.
+    Returns the chosen ``u~_ns`` at the training points, a function giving it at other points,
+    the chosen seeds and all fits' (energy, eq6) for the report."""
+    models, fits = [], []
+    for seed in range(restarts):
+        m = tc.learn_constraints(train.X, train.U, max_rank=0, groups=groups, seed=seed, **AR10_STEP1)
+        models.append(m)
+        fits.append(m.null_space_component(train.X))
+    F = torch.stack(fits)  # (K, B, N, Q)
+    cost = torch.stack([relative_eq6(f, train.U) for f in fits])  # (K, B)
+    energy = F.square().sum((-1, -2)) / train.U.square().sum((-1, -2))
+    exact = cost <= torch.clamp(10 * cost.min(0).values, min=AR10_EQ6_EXACT)
+    choice = torch.where(exact, energy, -math.inf).argmax(0)  # (B,)
+    ar = torch.arange(F.shape[1])
+
+    def predict(X: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m.null_space_component(X) for m in models])[choice, ar]
+
+    return F[choice, ar], predict, choice, energy, cost
+
+
+def batched_projection(model, B: int):
+    """``x (B * T, 4) -> N~ (B * T, 4, 4)``: trial ``b``'s AR10 model on its block of ``T`` states."""
+
+    def fn(x: torch.Tensor) -> torch.Tensor:
+        return model.projection(x.reshape(B, -1, 4)).reshape(-1, 4, 4)
+
+    return fn
+
+
+def rollouts(hand: AR10Hand, projection, q0: torch.Tensor, button: torch.Tensor) -> torch.Tensor:
+    """(T, AR10_ROLL_STEPS + 1, 4): form (b) towards ``button`` (thumb tip; the middle tip is free)."""
+    target = torch.cat([button, torch.full((3,), NAN, dtype=button.dtype)])
+    pol = control.projected_policy(projection, hand.task, target, AR10_GAIN_NEW, hand.null_space_policy)
+    return control.rollout(q0, pol, AR10_ROLL_STEPS, hand.dt)
+
+
+def tips(hand: AR10Hand, traj: torch.Tensor) -> torch.Tensor:
+    """(T, n, 6) AR10 tip positions (thumb, middle) along trajectories ``(T, n, 4)``."""
+    return hand.chain.position(traj.reshape(-1, 4)).reshape(*traj.shape[:2], 6)

@@ -22,20 +22,40 @@ Writes ``experiments/results/ar10.md`` and ``experiments/results/ar10.png``.
 from __future__ import annotations
 
 import argparse
-import math
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from _common import RESULTS, Timer, fmt, g, machine, parse_args, warm_up, write  # noqa: E402
+from _common import (  # noqa: E402
+    AR10_CRIT,
+    AR10_DEFAULT,
+    AR10_EQ6_EXACT,
+    AR10_GAIN_NEW,
+    AR10_M_NS,
+    AR10_N_STEPS,
+    AR10_N_TRAJ,
+    AR10_ROLL_STEPS,
+    AR10_ROWS,
+    Batch,
+    Timer,
+    batched_projection,
+    fmt,
+    g,
+    machine,
+    parse_args,
+    result_path,
+    rollouts,
+    step1_restarts,
+    tips,
+    warm_up,
+    write,
+)
 from matplotlib.patches import Rectangle  # noqa: E402
 
 import torch_constraints as tc  # noqa: E402
-from torch_constraints import control  # noqa: E402
 from torch_constraints.kinematics import KinematicChain  # noqa: E402
-from torch_constraints.objectives import eq6_residual  # noqa: E402
 from torch_constraints.systems.ar10 import (  # noqa: E402
     BUTTON_ROTATE,
     DEFAULT_URDF,
@@ -44,21 +64,6 @@ from torch_constraints.systems.ar10 import (  # noqa: E402
     TARGET_ROTATE,
     AR10Hand,
 )
-
-N_TRAJ, N_STEPS = 100, 50
-M_NS, M_ROWS = 50, 50  # the paper's RBF counts for step 1 and for the rows (§IV-C)
-# select_points=None: model selection on all 5 000 points, as when these results were made
-# (the library's default now subsamples above 2 500 points).
-ALL = dict(select_points=None)
-DEFAULT = dict(ns_basis=M_NS, constraint_basis=M_ROWS, centres="kmeans", **ALL)  # the library as is
-STEP1 = dict(ns_basis=M_NS, centres="kmeans", ns_width=2.8, select_iter=100, **ALL)
-ROWS = dict(constraint_basis=M_ROWS, centres="kmeans", **ALL)
-#: Generalisation rollouts: gain (the middle of the training range), steps (2x the training
-#: length, so that the middle finger, at 5 % per step, settles too), the 2 mm criterion.
-GAIN_NEW, ROLL_STEPS, CRIT = 2.0, 100, 2e-3
-#: Exact eq. (6) fits: relative cost within 10x of the best restart's, or below this.
-EQ6_EXACT = 1e-8
-NAN = math.nan
 
 # Polylines of the figure (URDF link frames, i.e. joint positions, from the wrist).
 THUMB_LINKS = [
@@ -77,46 +82,9 @@ def finger_links(f: str) -> list[str]:
     return ["palm", f"{f}_proximal", f"{f}_intermediate", f"{f}_distal", f"{f}_tip"]
 
 
-class Batch:
-    """B data sets stacked along a leading batch dimension."""
-
-    def __init__(self, datas):
-        for key in ("X", "U", "N", "pi", "u_ns", "u_ts"):
-            setattr(self, key, torch.stack([getattr(d, key) for d in datas]))
-        self.q0 = torch.cat([d.q_traj[:, 0] for d in datas])  # (B * n_traj, 4)
-
-
-def relative_eq6(U_ns: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
-    """Eq. (6) of ``U_ns (B, N, Q)`` over ``sum ||u||^2``, per problem."""
-    return eq6_residual(U_ns, U, 1e-12).square().sum(-1) / U.square().sum((-1, -2))
-
-
-def step1_restarts(train: Batch, groups, restarts: int):
-    """Step 1 with seeds ``0..restarts-1``; per problem the exact fit (eq. 6 within 10x of the
-    best, or < EQ6_EXACT) of largest energy ``sum ||u~_ns||^2``. Returns the chosen ``u~_ns`` at
-    the training points, a function giving it at other points, the chosen seeds and all fits'
-    (energy, eq6) for the report."""
-    models, fits = [], []
-    for seed in range(restarts):
-        m = tc.learn_constraints(train.X, train.U, max_rank=0, groups=groups, seed=seed, **STEP1)
-        models.append(m)
-        fits.append(m.null_space_component(train.X))
-    F = torch.stack(fits)  # (K, B, N, Q)
-    cost = torch.stack([relative_eq6(f, train.U) for f in fits])  # (K, B)
-    energy = F.square().sum((-1, -2)) / train.U.square().sum((-1, -2))
-    exact = cost <= torch.clamp(10 * cost.min(0).values, min=EQ6_EXACT)
-    choice = torch.where(exact, energy, -math.inf).argmax(0)  # (B,)
-    ar = torch.arange(F.shape[1])
-
-    def predict(X: torch.Tensor) -> torch.Tensor:
-        return torch.stack([m.null_space_component(X) for m in models])[choice, ar]
-
-    return F[choice, ar], predict, choice, energy, cost
-
-
 def width_factor(model, train: Batch) -> torch.Tensor:
     """(B,) the step-1 RBF width a model chose, as a factor of the mean distance between centres."""
-    base = tc.RBFBasis.fit(train.X, M_NS, "kmeans", seed=0).width
+    base = tc.RBFBasis.fit(train.X, AR10_M_NS, "kmeans", seed=0).width
     return model.state()["ns"]["width"] / base
 
 
@@ -127,27 +95,6 @@ def errors(N_learnt, U_ns_learnt, test: Batch) -> dict[str, torch.Tensor]:
         "NPPE": tc.nppe(test.N, N_learnt, test.pi, test.U),
         "NPOE": tc.npoe(N_learnt, test.u_ns, test.u_ts, test.U),
     }
-
-
-def batched_projection(model, B: int):
-    """``x (B * T, 4) -> N~ (B * T, 4, 4)``: trial ``b``'s model on its block of ``T`` states."""
-
-    def fn(x: torch.Tensor) -> torch.Tensor:
-        return model.projection(x.reshape(B, -1, 4)).reshape(-1, 4, 4)
-
-    return fn
-
-
-def rollouts(hand: AR10Hand, projection, q0: torch.Tensor, button: torch.Tensor) -> torch.Tensor:
-    """(T, ROLL_STEPS + 1, 4): form (b) towards ``button`` (thumb tip; the middle tip is free)."""
-    target = torch.cat([button, torch.full((3,), NAN, dtype=button.dtype)])
-    pol = control.projected_policy(projection, hand.task, target, GAIN_NEW, hand.null_space_policy)
-    return control.rollout(q0, pol, ROLL_STEPS, hand.dt)
-
-
-def tips(hand: AR10Hand, traj: torch.Tensor) -> torch.Tensor:
-    """(T, n, 6) tip positions along trajectories ``(T, n, 4)``."""
-    return hand.chain.position(traj.reshape(-1, 4)).reshape(*traj.shape[:2], 6)
 
 
 def generalise(hand: AR10Hand, model, test: Batch, B: int) -> dict[str, dict[str, torch.Tensor]]:
@@ -290,7 +237,7 @@ def figure(hand: AR10Hand, gen: dict, path) -> None:
                 ax.legend(fontsize=8, loc="lower left")
     fig.suptitle(
         "AR10 hand (§IV-C, Fig. 6): thumb-tip paths under the true (black) and learnt (red) constraints, "
-        f"{ROLL_STEPS} steps;\ngrey: start posture (○ thumb tip); thick lines: thumb and middle finger "
+        f"{AR10_ROLL_STEPS} steps;\ngrey: start posture (○ thumb tip); thick lines: thumb and middle finger "
         "at the end; thin: middle-tip path; ★ target button",
         fontsize=10,
     )
@@ -313,9 +260,11 @@ def main(argv=None) -> None:
     warm_up()
     hand = AR10Hand()
     with Timer() as t_gen:
-        trains = hand.generate_many([2 * i for i in range(args.trials)], N_TRAJ, N_STEPS)
-        tests = hand.generate_many([2 * i + 1 for i in range(args.trials)], N_TRAJ, N_STEPS)
-    print(f"data: {args.trials} x 2 sets of {N_TRAJ} x {N_STEPS} in {t_gen.seconds:.1f} s", flush=True)
+        trains = hand.generate_many([2 * i for i in range(args.trials)], AR10_N_TRAJ, AR10_N_STEPS)
+        tests = hand.generate_many([2 * i + 1 for i in range(args.trials)], AR10_N_TRAJ, AR10_N_STEPS)
+    print(
+        f"data: {args.trials} x 2 sets of {AR10_N_TRAJ} x {AR10_N_STEPS} in {t_gen.seconds:.1f} s", flush=True
+    )
     groups = trains[0].traj
     res = {"default": [], "restarts": []}
     sec = {"default": 0.0, "step1": 0.0, "rows": 0.0, "gen": 0.0}
@@ -325,13 +274,13 @@ def main(argv=None) -> None:
         B = len(ids)
         train, test = Batch([trains[i] for i in ids]), Batch([tests[i] for i in ids])
         with Timer() as t0:  # the library as is: one call, step 1 with its defaults
-            m0 = tc.learn_constraints(train.X, train.U, groups=groups, **DEFAULT)
+            m0 = tc.learn_constraints(train.X, train.U, groups=groups, **AR10_DEFAULT)
         e0 = errors(m0.projection(test.X), m0.null_space_component(test.X), test)
         res["default"].append({**e0, "rank": m0.ranks, "width": width_factor(m0, train)})
         with Timer() as t1:
             U_ns, predict, choice, energy, cost = step1_restarts(train, groups, args.restarts)
         with Timer() as t2:
-            m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **ROWS)
+            m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **AR10_ROWS)
         e = errors(m.projection(test.X), predict(test.X), test)
         res["restarts"].append({**e, "rank": m.ranks})
         picks.append((choice, energy, cost))
@@ -353,7 +302,7 @@ def main(argv=None) -> None:
     }
     for name in gen:  # the figure's trajectories: trial 0 (first batch), test trajectory 0
         gen[name]["q_true"], gen[name]["q_learnt"] = gens[0][name]["q_true"], gens[0][name]["q_learnt"]
-    figure(hand, gen, RESULTS / f"{args.out}.png")
+    figure(hand, gen, result_path(f"{args.out}.png"))
     write(f"{args.out}.md", report(args, hand, merged, gen, picks, sec, t_gen.seconds))
 
 
@@ -382,7 +331,7 @@ def settings_table(hand: AR10Hand) -> str:
         ("null-space policy", "middle finger to a comfort posture resting on the top of the remote",
          f"π = −(q − q*); at q* the middle tip rests on the face at ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm"),
         ("data", "100 training, 100 test trajectories",
-         f"100 + 100 trajectories × {N_STEPS} steps, Δt = {hand.dt} (5000 points each)"),
+         f"100 + 100 trajectories × {AR10_N_STEPS} steps, Δt = {hand.dt} (5000 points each)"),
         ("step 1", "M = 50 Gaussian RBFs, k-means centres, width = mean distance between centres",
          "`ns_basis=50, centres=\"kmeans\"`; width: see below"),
         ("rows", "Algorithm 2, M = 50 RBFs, eq. (8)",
@@ -425,9 +374,9 @@ def report(args, hand, merged, gen, picks, sec, gen_seconds) -> str:
     gen_rows, fracs = [], {}
     for name, label in (("down", "▼ down (training-type target)"), ("up", "▲ up (new, unseen target)")):
         d = gen[name]
-        frac = (d["learnt"] <= CRIT).double().mean().item()
-        frac_t = (d["true"] <= CRIT).double().mean().item()
-        mid = (d["middle"] <= CRIT).double().mean().item()
+        frac = (d["learnt"] <= AR10_CRIT).double().mean().item()
+        frac_t = (d["true"] <= AR10_CRIT).double().mean().item()
+        mid = (d["middle"] <= AR10_CRIT).double().mean().item()
         gen_rows.append(
             f"| {label} | {stat(d['true'])} ({frac_t:.0%}) | {stat(d['learnt'])} ({frac:.0%}) "
             f"| {stat(d['gap_final'])} | {stat(d['gap_max'])} | {stat(d['middle'])} ({mid:.0%}) "
@@ -457,7 +406,7 @@ def report(args, hand, merged, gen, picks, sec, gen_seconds) -> str:
 
 Test-set errors are **absolute** (eq. 14–16 as defined, *not* ×10⁻²), **mean ± s.d. (median)**
 over **{T} trials** of the whole experiment (new training and test data per trial: seeds 2i and
-2i+1 of `AR10Hand.generate`, 100 + 100 trajectories × {N_STEPS} steps). The paper reports no
+2i+1 of `AR10Hand.generate`, 100 + 100 trajectories × {AR10_N_STEPS} steps). The paper reports no
 numbers for this experiment (only Fig. 6), so there is no "paper" column of results; its
 settings are listed beside ours. Made by `{cmd}` ({machine()}).
 
@@ -513,19 +462,19 @@ Workaround (this script only; no library change): step 1 with
 data made `"auto"` choose, in the first row's trials — factor: trials — {width_md}; the paper's
 width, the mean distance between centres, is factor 1) and `select_iter=100` (candidates
 converged further before they are ranked), run with seeds 0..{args.restarts - 1}; per trial the
-fit with relative training eq. (6) ≤ max(10 × best, {EQ6_EXACT:g}) and the **largest** Σ‖ũ‖² is
+fit with relative training eq. (6) ≤ max(10 × best, {AR10_EQ6_EXACT:g}) and the **largest** Σ‖ũ‖² is
 kept (Occam: the largest null-space motion is the smallest task space). Chosen: {seed_counts}.
 Share of trials in which a seed's fit had < 90 % of the best energy (a partial or rank-1
 member): {low_md}. All these choices use training data only.
 
 ## Generalisation: pressing the other button (form b)
 
-Rollouts of {ROLL_STEPS} Euler steps (Δt = {hand.dt}, gain {GAIN_NEW}, π as in training) from all
+Rollouts of {AR10_ROLL_STEPS} Euler steps (Δt = {hand.dt}, gain {AR10_GAIN_NEW}, π as in training) from all
 {n_roll} test start states ({T} trials × 100), under the learnt Ñ (`projected_policy(model,
 hand.task, target, ...)`: u = (I − Ñ) J⁺K(r′ − r) + Ñπ, J the 6 × 4 Jacobian of both tips, the
 middle tip's target NaN = free) and under the true N (the same law with N, which equals
 A⁺b′ + Nπ). Values in mm, **median / max** over the rollouts; in brackets the share within
-{CRIT * 1e3:.0f} mm. "Gap": thumb-tip distance between the learnt and the true rollout (at the
+{AR10_CRIT * 1e3:.0f} mm. "Gap": thumb-tip distance between the learnt and the true rollout (at the
 end; max over the path). "Middle": the middle tip's distance from its comfort position at the
 end (learnt rollout) and ‖q_mid − q*_mid‖ (rad).
 

@@ -28,28 +28,11 @@ import sys
 from pathlib import Path
 
 import torch
-from _common import Timer, machine, parse_args, warm_up, write
+from _common import Timer, machine, machine_probe, parse_args, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import PlanarArm
-
-
-def machine_probe() -> tuple[float, float]:
-    """How fast this machine is right now, library-independent: dense float64 GFLOP/s (batched
-    32x150 @ 150x32 products, the size of a step-1 Gauss-Newton matrix) and microseconds per
-    small torch op (Python dispatch). Shared machines drift 2x within an hour: the probe,
-    taken before and after, says how to read the other figures."""
-    A = torch.rand(400, 32, 150, dtype=torch.float64)
-    with Timer() as t:
-        for _ in range(20):
-            A @ A.transpose(1, 2)
-    gflops = 20 * 400 * 2 * 32 * 32 * 150 / t.seconds / 1e9
-    x = torch.rand(16, dtype=torch.float64)
-    with Timer() as t:
-        for _ in range(20000):
-            x = x * 1.0
-    return gflops, t.seconds / 20000 * 1e6
 
 
 def table2_trial(selection: str = "xz") -> dict[str, float]:

@@ -15,7 +15,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from _common import RESULTS, Timer, evaluate, g, machine, parse_args, warm_up, write  # noqa: E402
+from _common import Timer, evaluate, g, machine, parse_args, result_path, warm_up, write  # noqa: E402
 
 import torch_constraints as tc  # noqa: E402
 from torch_constraints.systems import toy  # noqa: E402
@@ -65,9 +65,9 @@ def main(argv=None) -> None:
     axes[0].set_title("limit cycle: errors vs N (noise-free)")
     axes[1].set_title("limit cycle: errors vs noise (N = 150)")
     fig.tight_layout()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    fig.savefig(RESULTS / "fig4.png", dpi=120)
-    print(f"wrote {RESULTS / 'fig4.png'}")
+    png = result_path("fig4.png")
+    fig.savefig(png, dpi=120)
+    print(f"wrote {png}")
 
     def rows(runs, labels):
         out = []

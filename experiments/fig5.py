@@ -17,7 +17,6 @@ Writes ``experiments/results/fig5.png`` and ``experiments/results/fig5.md``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from pathlib import Path
 
@@ -26,108 +25,39 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from _common import RESULTS, Timer, evaluate, g, machine, parse_args, warm_up, write  # noqa: E402
+from _common import (  # noqa: E402
+    ARM_N_STEPS,
+    ARM_N_TRAJ,
+    FIG5_CRITERION,
+    FIG5_LABEL,
+    FIG5_SEED,
+    REACH,
+    Timer,
+    evaluate,
+    g,
+    learn_fig5,
+    learnt_policy,
+    machine,
+    parse_args,
+    result_path,
+    rollout_targets,
+    task_index,
+    true_policy,
+    warm_up,
+    write,
+)
 
 import torch_constraints as tc  # noqa: E402
 from torch_constraints import control  # noqa: E402
 from torch_constraints.ensemble import ConstraintEnsemble  # noqa: E402
 from torch_constraints.kinematics import KinematicChain  # noqa: E402
-from torch_constraints.systems.planar_arm import DEFAULT_URDF, SELECTIONS, PlanarArm, selection_rows  # noqa: E402
+from torch_constraints.systems.planar_arm import DEFAULT_URDF, SELECTIONS, PlanarArm  # noqa: E402
 
-SEED = 0
-N_TRAJ, N_STEPS_TRAIN = 50, 50
-REACH = 2.5  # l1 + l2 + l3 of urdf/planar_3link.urdf
-CRITERION = 0.02 * REACH  # "within 2 % of the reach"
 CRITERION_PI = 0.03 * REACH  # learnt pi too: "within 3 % of the reach" of the true-everything rollout
 POLICY_BASIS = 16  # RBFs of the learnt null-space policy (k-means centres)
-NAN = math.nan
-#: Left panel: the paper's r* = (1, 0) for (x, z); for the psi task spaces the target of
-#: training trajectory 0 (see TRAIN_NOTE). Right panel: the new target r' — the paper's
-#: (-1, 2) for (x, z); with psi, psi' = pi/2 (pointing straight up), with x' = -1 / z' = 2.
-NEW_TARGET = {
-    "xz": (-1.0, 2.0, NAN),
-    "xpsi": (-1.0, NAN, math.pi / 2),
-    "zpsi": (NAN, 2.0, math.pi / 2),
-}
-PAPER_TRAIN_TARGET = {"xz": (1.0, 0.0, NAN)}
-LABEL = {"xz": "(x, z)", "xpsi": "(x, ψ)", "zpsi": "(z, ψ)"}
 METHODS = ("learn a", "learn λ")
 ENSEMBLE = 6  # seeds of the "learn a" ensemble (torch_constraints.ConstraintEnsemble)
 ENS = f"learn a, {ENSEMBLE} seeds"
-
-
-def task_index(selection: str) -> list[int]:
-    rows = selection_rows(selection)
-    return [i for i in range(3) if rows[:, i].abs().sum() > 0]
-
-
-def rollout_targets(selection: str, train) -> torch.Tensor:
-    """(2, 3) targets of the two rollouts: the training one (the paper's, else that of training
-    trajectory 0) and the new r'; coordinates the task space does not control are NaN."""
-    t_train = torch.tensor(PAPER_TRAIN_TARGET.get(selection, train.r_target[0].tolist()), dtype=torch.float64)
-    if selection not in PAPER_TRAIN_TARGET:
-        t_train[[j for j in range(3) if j not in task_index(selection)]] = NAN
-    return torch.stack([t_train, torch.tensor(NEW_TARGET[selection], dtype=torch.float64)])
-
-
-def learn(
-    arm: PlanarArm, selection: str, method: str, train, cache: Path | None, quick: bool = False, seed: int = 0
-):
-    """(model, seconds, loaded) — Algorithm 2 (``learn a``) or 1 (``learn λ``), paper settings
-    (``quick``: 16/8 RBFs, a smoke test of the script only); ``seed`` of learn_constraints."""
-
-    def phi(X):  # candidate rows: the task Jacobian, rows x, z, psi
-        return arm.task(X)[1]
-
-    feats = phi if method == "learn λ" else None
-    path = (
-        None
-        if cache is None
-        else cache / f"fig5_{selection}_{'lambda' if feats else 'a'}{f'_seed{seed}' if seed else ''}.pt"
-    )
-    if path is not None and path.is_file():  # the learning time of the run that saved it
-        meta = path.with_suffix(".json")
-        secs = json.loads(meta.read_text())["seconds"] if meta.is_file() else float("nan")
-        return tc.load(path, features=feats), secs, True
-    groups = train.traj  # validation splits hold out whole trajectories
-    with Timer() as t:
-        if feats is None:
-            m_ns, m_a = (16, 8) if quick else (100, 50)
-            model = tc.learn_constraints(
-                train.X,
-                train.U,
-                ns_basis=m_ns,
-                constraint_basis=m_a,
-                centres="kmeans",
-                groups=groups,
-                seed=seed,
-            )
-        else:
-            m_ns, m_l = (16, 8) if quick else (100, 16)
-            model = tc.learn_constraints(
-                train.X,
-                train.U,
-                features=phi,
-                ns_basis=m_ns,
-                constraint_basis=m_l,
-                centres="kmeans",
-                groups=groups,
-                seed=seed,
-            )
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        model.save(path)
-        path.with_suffix(".json").write_text(json.dumps({"seconds": t.seconds}))
-    return model, t.seconds, False
-
-
-def learnt_policy(arm: PlanarArm, model, method: str, target: torch.Tensor, null_policy=None):
-    """The learnt law; ``null_policy`` defaults to the true pi (the paper's replay)."""
-    pi = arm.null_space_policy if null_policy is None else null_policy
-    if method == "learn λ":  # form (a): b' = Lam~ K (r' - r), u = A~^+ b' + N~ pi
-        return control.selection_policy(model, arm.task, target, arm.gain, pi)
-    # form (b): u = (I - N~) J^+ K (r' - r) + N~ pi
-    return control.projected_policy(model, arm.task, target, arm.gain, pi)
 
 
 def replay(ctx: dict, method: str, form: str, policy, rows: list, checks: list):
@@ -143,10 +73,10 @@ def replay(ctx: dict, method: str, form: str, policy, rows: list, checks: list):
     for j, which in enumerate(("training r*", "new r′")):
         goal_t = (ctx["r_true"][j, -1, idx] - tsel[j]).norm()
         goal_l = (r[j, -1, idx] - tsel[j]).norm()
-        ok = "✓" if d["max"][j] <= CRITERION else "✗"
+        ok = "✓" if d["max"][j] <= FIG5_CRITERION else "✗"
         checks.append((sel, method, form, which, float(d["max"][j]), float(d["final"][j])))
         rows.append(
-            f"| {LABEL[sel]} | {method} | ({form}) | {which} | {d['final'][j]:.4f} | "
+            f"| {FIG5_LABEL[sel]} | {method} | ({form}) | {which} | {d['final'][j]:.4f} | "
             f"{d['mean'][j]:.4f} | {d['max'][j]:.4f} {ok} | {goal_t:.2e} | {goal_l:.2e} | "
             f"{dq[j]:.3f} |"
         )
@@ -157,12 +87,6 @@ def replay(ctx: dict, method: str, form: str, policy, rows: list, checks: list):
             flush=True,
         )
     return pts, d
-
-
-def true_policy(arm: PlanarArm, selection: str, target: torch.Tensor):
-    return control.selection_policy(
-        selection_rows(selection), arm.task, target, arm.gain, arm.null_space_policy
-    )
 
 
 def joint_points(chain: KinematicChain, traj: torch.Tensor) -> torch.Tensor:
@@ -209,8 +133,8 @@ def main(argv=None) -> None:
     with Timer() as total:
         for i, sel in enumerate(SELECTIONS):
             idx = task_index(sel)
-            train = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED)
-            test = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED + 1)
+            train = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED)
+            test = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED + 1)
             q0 = train.q_traj[0, 0]
             targets = rollout_targets(sel, train)
             train_target = targets[0]
@@ -220,7 +144,7 @@ def main(argv=None) -> None:
             r_true = arm.task(traj_true.reshape(-1, 3))[0].reshape(2, -1, 3)
             tsel = targets[:, idx]
             notes.append(
-                f"{LABEL[sel]}: start q0 = {[round(math.degrees(v), 2) for v in q0.tolist()]}°; "
+                f"{FIG5_LABEL[sel]}: start q0 = {[round(math.degrees(v), 2) for v in q0.tolist()]}°; "
                 f"training target {fmt_target(train_target, idx)}, new target {fmt_target(targets[1], idx)}"
             )
             ctx = dict(sel=sel, start=start, steps=args.steps, dt=arm.dt, chain=chain, pts_true=pts_true,
@@ -228,7 +152,7 @@ def main(argv=None) -> None:
             panels = {}
             for method in METHODS:
                 print(f"[{sel}] {method}: learning (or loading from --cache) ...", flush=True)
-                model, secs, loaded = learn(arm, sel, method, train, args.cache, args.quick)
+                model, secs, loaded = learn_fig5(arm, sel, method, train, args.cache, args.quick)
                 if method == "learn a":
                     model_a = model
                 args.learn_seconds += secs
@@ -239,7 +163,7 @@ def main(argv=None) -> None:
                 msg = f"[{sel}] {method}: rank {model.rank}{'' if rank_ok else ' (WRONG, true 2)'}"
                 print(msg + f", learnt in {secs:.1f} s" + (" (cached model)" if loaded else ""), flush=True)
                 learn_rows.append(
-                    f"| {LABEL[sel]} | {method} | {model.rank}{'' if rank_ok else ' ✗ (true 2)'} | "
+                    f"| {FIG5_LABEL[sel]} | {method} | {model.rank}{'' if rank_ok else ' ✗ (true 2)'} | "
                     f"{secs:.1f} | {g(errs['NPPE'].mean() * 100)} | "
                     f"{g(errs['NPOE'].mean() * 100)} | {g(errs['NNCE'].mean() * 100)} |"
                 )
@@ -254,7 +178,7 @@ def main(argv=None) -> None:
                     ok = "✓" if d_pi["final"][j] <= CRITERION_PI else "✗"
                     pi_checks.append((sel, method, which, float(d_pi["final"][j])))
                     pi_rows.append(
-                        f"| {LABEL[sel]} | {method} | {which} | {d_pi['final'][j]:.4f} {ok} | "
+                        f"| {FIG5_LABEL[sel]} | {method} | {which} | {d_pi['final'][j]:.4f} {ok} | "
                         f"{d_pi['mean'][j]:.4f} | {d_pi['max'][j]:.4f} | {g(ev['NCPE'] * 100)} | "
                         f"{g(ev['NUPE'] * 100)} |"
                     )
@@ -275,13 +199,13 @@ def main(argv=None) -> None:
                         panels[method] = (form, pts, d)
             # "learn a" again as a seed ensemble: member 0 is the model above (seed 0)
             members = [model_a] + [
-                learn(arm, sel, "learn a", train, args.cache, args.quick, seed=s)[0]
+                learn_fig5(arm, sel, "learn a", train, args.cache, args.quick, seed=s)[0]
                 for s in range(1, ENSEMBLE)
             ]
             ens = ConstraintEnsemble(members)
             errs = evaluate(ens, test)
             learn_rows.append(
-                f"| {LABEL[sel]} | {ENS} | {ens.rank} | (the {ENSEMBLE} members') | "
+                f"| {FIG5_LABEL[sel]} | {ENS} | {ens.rank} | (the {ENSEMBLE} members') | "
                 f"{g(errs['NPPE'].mean() * 100)} | {g(errs['NPOE'].mean() * 100)} | "
                 f"{g(errs['NNCE'].mean() * 100)} |"
             )
@@ -305,7 +229,8 @@ def main(argv=None) -> None:
                     )
                     kind = "training policy b" if j == 0 else "new policy b′"
                     title = (
-                        f"{LABEL[sel]}, {method} (form {form}), {kind}\nEE distance final {d['final'][j]:.3f}"
+                        f"{FIG5_LABEL[sel]}, {method} (form {form}), {kind}\n"
+                        f"EE distance final {d['final'][j]:.3f}"
                     )
                     if extra is not None:
                         title += f"; {ENSEMBLE}-seed ensemble (blue) {extra[1]['final'][j]:.3f}"
@@ -318,10 +243,10 @@ def main(argv=None) -> None:
         "grey: start posture", fontsize=11
     )  # fmt: skip
     fig.tight_layout()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    fig.savefig(RESULTS / "fig5.png", dpi=110)
-    print(f"wrote {RESULTS / 'fig5.png'} ({total.seconds:.1f} s)")
-    pi_bad = [f"{LABEL[c[0]]} {c[1]} {c[2]} ({c[3]:.3f})" for c in pi_checks if c[3] > CRITERION_PI]
+    png = result_path("fig5.png")
+    fig.savefig(png, dpi=110)
+    print(f"wrote {png} ({total.seconds:.1f} s)")
+    pi_bad = [f"{FIG5_LABEL[c[0]]} {c[1]} {c[2]} ({c[3]:.3f})" for c in pi_checks if c[3] > CRITERION_PI]
     pi_summary = (
         f"* learnt π̃ as well: {len(pi_checks) - len(pi_bad)}/{len(pi_checks)} rollouts end within "
         f"{CRITERION_PI:.3f} (3 % of the reach) of the true-everything rollout"
@@ -336,16 +261,16 @@ def ensemble_section(member_rows, spreads) -> str:
     """The "learn a" fits of the ensemble one by one, and their disagreement on the r′ path."""
     table = []
     for sel, s, rank, d in member_rows:
-        ok = ["✓" if d["final"][j] <= CRITERION else "✗" for j in range(2)]
+        ok = ["✓" if d["final"][j] <= FIG5_CRITERION else "✗" for j in range(2)]
         table.append(
-            f"| {LABEL[sel]} | {s} | {rank} | {d['final'][0]:.3f} {ok[0]} | {d['final'][1]:.3f} {ok[1]} | "
-            f"{d['max'][1]:.3f} |"
+            f"| {FIG5_LABEL[sel]} | {s} | {rank} | {d['final'][0]:.3f} {ok[0]} | "
+            f"{d['final'][1]:.3f} {ok[1]} | {d['max'][1]:.3f} |"
         )
     passed = {
-        sel: sum(d["final"][1] <= CRITERION for s_, _s, _r, d in member_rows if s_ == sel)
+        sel: sum(d["final"][1] <= FIG5_CRITERION for s_, _s, _r, d in member_rows if s_ == sel)
         for sel in SELECTIONS
     }
-    spread_md = "; ".join(f"{LABEL[s]} max {mx:.3f}, at the end {end:.3f}" for s, mx, end in spreads)
+    spread_md = "; ".join(f"{FIG5_LABEL[s]} max {mx:.3f}, at the end {end:.3f}" for s, mx, end in spreads)
     return f"""
 ## Algorithm 2 as a seed ensemble
 
@@ -356,7 +281,7 @@ on the training data, `fig5_sensitivity.md`). `tc.learn_ensemble(X, U, members={
 learns the model with seeds 0…{ENSEMBLE - 1} (seed 0: the "learn a" model above) and
 `tc.ConstraintEnsemble` replays through the rank-1 projector nearest the members' mean
 projection (rows "{ENS}" above, form (b)). Members that pass r′ (final distance): {
-        ", ".join(f"{LABEL[s]} {passed[s]}/{ENSEMBLE}" for s in SELECTIONS)
+        ", ".join(f"{FIG5_LABEL[s]} {passed[s]}/{ENSEMBLE}" for s in SELECTIONS)
     }.
 
 | task space | seed | rank | r* final | r′ final | r′ max |
@@ -424,14 +349,14 @@ def summary(checks, ranks) -> str:
             mine = [c for c in checks if c[1] == method and c[2] == form]
             if not mine:
                 continue
-            bad = [f"{LABEL[c[0]]} {c[3]} (max {c[4]:.3f})" for c in mine if c[4] > CRITERION]
-            end = sum(c[5] <= CRITERION for c in mine)
+            bad = [f"{FIG5_LABEL[c[0]]} {c[3]} (max {c[4]:.3f})" for c in mine if c[4] > FIG5_CRITERION]
+            end = sum(c[5] <= FIG5_CRITERION for c in mine)
             line = (
-                f"{method}, form ({form}): {end}/{len(mine)} rollouts end within {CRITERION:.3f}, "
+                f"{method}, form ({form}): {end}/{len(mine)} rollouts end within {FIG5_CRITERION:.3f}, "
                 f"{len(mine) - len(bad)}/{len(mine)} stay within it all the way"
             )
             out.append(line + (f"; outside: {', '.join(bad)}" if bad else ""))
-    wrong = [f"{LABEL[s]} {m} (rank {r})" for s, m, r in ranks if r != 2]
+    wrong = [f"{FIG5_LABEL[s]} {m} (rank {r})" for s, m, r in ranks if r != 2]
     out.append("wrong ranks: " + (", ".join(wrong) if wrong else "none (all models have rank 2)"))
     print("\n".join(out))
     return "\n".join(f"* {line}" for line in out)
@@ -456,8 +381,8 @@ constraint, `A⁺b′ + Nπ` with `A = ΛJ`, `b′ = ΛK(r′ − r)`; red: lear
 blue, in the "learn a" panels: the {ENSEMBLE}-seed ensemble of "learn a" (see below); grey: the
 start posture; the arm's links are drawn from the URDF chain's link frames (link1…end_effector).
 
-Setup (paper §IV-B): one training set per task space, {N_TRAJ} trajectories × {N_STEPS_TRAIN}
-steps, seed {SEED} (`PlanarArm.generate`); NPPE/NPOE/NNCE below on a second set (seed {SEED + 1}).
+Setup (paper §IV-B): one training set per task space, {ARM_N_TRAJ} trajectories × {ARM_N_STEPS}
+steps, seed {FIG5_SEED} (`PlanarArm.generate`); NPPE/NPOE/NNCE below on a second set (seed {FIG5_SEED + 1}).
 "learn a": `tc.learn_constraints(X, U, ns_basis=100, constraint_basis=50, centres="kmeans", groups=traj)`;
 "learn λ": `tc.learn_constraints(X, U, features=phi, ns_basis=100, constraint_basis=16, centres="kmeans",
 groups=traj)` with `phi(X) = arm.task(X)[1]` (rows x, z, ψ of the task Jacobian) and `traj` the
@@ -484,7 +409,7 @@ z′ = 2 — the paper gives r′ = (−1, 2)ᵀ for 2-D task coordinates only.
 
 ## End-effector distance between the true and learnt rollouts
 
-Arm reach {REACH} (links 1, 1, 0.5): the 2 % criterion is {CRITERION:.3f}; the issue asks for the
+Arm reach {REACH} (links 1, 1, 0.5): the 2 % criterion is {FIG5_CRITERION:.3f}; the issue asks for the
 *final* distance; ✓/✗ compares the stricter *max* distance over the path with it. The two
 columns after it: distance of the controlled coordinates from the target at the end (true,
 learnt), in task units (ψ in rad); last: the joint-space distance (rad) between the two final

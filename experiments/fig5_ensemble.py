@@ -17,8 +17,21 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, machine, parse_args, warm_up, write
-from fig5 import CRITERION, LABEL, N_STEPS_TRAIN, N_TRAJ, SEED, learn, rollout_targets, true_policy
+from _common import (
+    ARM_N_STEPS,
+    ARM_N_TRAJ,
+    FIG5_CRITERION,
+    FIG5_LABEL,
+    FIG5_SEED,
+    Timer,
+    learn_fig5,
+    machine,
+    parse_args,
+    rollout_targets,
+    true_policy,
+    warm_up,
+    write,
+)
 
 import torch_constraints as tc
 from torch_constraints import control
@@ -35,35 +48,35 @@ def main(argv=None) -> None:
     rows, member_rows, truth_rows = [], [], []
     with Timer() as total:
         for sel in SELECTIONS:
-            train = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED)
+            train = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED)
             targets = rollout_targets(sel, train)
             start = train.q_traj[0, 0].expand(2, 3)
 
             def tip(traj):
                 return arm.task(traj.reshape(-1, 3))[0].reshape(2, -1, 3)[..., :2]
 
-            tip_true = tip(control.rollout(start, true_policy(arm, sel, targets), N_STEPS_TRAIN, arm.dt))
+            tip_true = tip(control.rollout(start, true_policy(arm, sel, targets), ARM_N_STEPS, arm.dt))
 
             def final(model, targets=targets, start=start, tip_true=tip_true):
                 pol = control.projected_policy(model, arm.task, targets, arm.gain, arm.null_space_policy)
-                traj = control.rollout(start, pol, N_STEPS_TRAIN, arm.dt)
+                traj = control.rollout(start, pol, ARM_N_STEPS, arm.dt)
                 return (tip(traj) - tip_true).norm(dim=-1)[:, -1]
 
             models = {}
             for seeds in SETS:
                 for s in seeds:
-                    models[s] = learn(arm, sel, "learn a", train, None, seed=s)[0]
+                    models[s] = learn_fig5(arm, sel, "learn a", train, None, seed=s)[0]
                 singles = torch.stack([final(models[s]) for s in seeds])  # (6, 2)
-                ok = (singles <= CRITERION).sum(0).tolist()
+                ok = (singles <= FIG5_CRITERION).sum(0).tolist()
                 member_rows.append(
-                    f"| {LABEL[sel]} | {seeds.start}…{seeds.stop - 1} | {ok[0]}/6 | {ok[1]}/6 | "
+                    f"| {FIG5_LABEL[sel]} | {seeds.start}…{seeds.stop - 1} | {ok[0]}/6 | {ok[1]}/6 | "
                     f"{singles[:, 1].median():.3f} | {singles[:, 1].max():.3f} |"
                 )
                 for size in (3, 6):
                     d = final(ConstraintEnsemble(models[s] for s in list(seeds)[:size]))
-                    marks = ["✓" if v <= CRITERION else "✗" for v in d.tolist()]
+                    marks = ["✓" if v <= FIG5_CRITERION else "✗" for v in d.tolist()]
                     rows.append(
-                        f"| {LABEL[sel]} | {seeds.start}…{seeds.start + size - 1} | {size} | "
+                        f"| {FIG5_LABEL[sel]} | {seeds.start}…{seeds.start + size - 1} | {size} | "
                         f"{d[0]:.3f} {marks[0]} | {d[1]:.3f} {marks[1]} |"
                     )
                     print(f"{sel} seeds {seeds.start}+{size}: r* {d[0]:.3f} r′ {d[1]:.3f}", flush=True)
@@ -81,14 +94,14 @@ def main(argv=None) -> None:
                     )  # fmt: skip
                     d = final(m)
                     truth_rows.append(
-                        f"| {LABEL[sel]} | {name} | {err:.4f} | {row_model} | {d[0]:.3f} | {d[1]:.3f} |"
+                        f"| {FIG5_LABEL[sel]} | {name} | {err:.4f} | {row_model} | {d[0]:.3f} | {d[1]:.3f} |"
                     )
     text = f"""# Fig. 5, Algorithm 2: seed ensembles against single fits
 
 Same data, start state and targets as `fig5.py`; "learn a" models with Fig. 5's options
 (`ns_basis=100, constraint_basis=50, centres="kmeans", groups=traj`) and seeds 0…11, in two
 disjoint sets of six. Distances: end effector at the end of the 50-step form (b) rollout, to
-the true-constraint rollout (✓: ≤ {CRITERION:.3f}, 2 % of the reach).
+the true-constraint rollout (✓: ≤ {FIG5_CRITERION:.3f}, 2 % of the reach).
 Made by `python experiments/fig5_ensemble.py` in {total.seconds:.0f} s ({machine()}).
 
 ## Ensembles (`tc.ConstraintEnsemble` of the set's first 3 or all 6 members)

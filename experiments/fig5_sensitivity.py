@@ -15,16 +15,21 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, g, machine, parse_args, warm_up, write
-from fig5 import (
-    CRITERION,
-    LABEL,
-    N_STEPS_TRAIN,
-    N_TRAJ,
-    SEED,
+from _common import (
+    ARM_N_STEPS,
+    ARM_N_TRAJ,
+    FIG5_CRITERION,
+    FIG5_LABEL,
+    FIG5_SEED,
+    Timer,
+    g,
     learnt_policy,
+    machine,
+    parse_args,
     rollout_targets,
     true_policy,
+    warm_up,
+    write,
 )
 
 import torch_constraints as tc
@@ -50,15 +55,15 @@ def main(argv=None) -> None:
     rows, flips = [], []
     with Timer() as total:
         for sel in SELECTIONS:
-            train = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED)
-            test = arm.generate(sel, N_TRAJ, N_STEPS_TRAIN, seed=SEED + 1)
+            train = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED)
+            test = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED + 1)
             targets = rollout_targets(sel, train)
             start = train.q_traj[0, 0].expand(2, 3)
 
             def tip(traj):
                 return arm.task(traj.reshape(-1, 3))[0].reshape(2, -1, 3)[..., :2]
 
-            traj_true = control.rollout(start, true_policy(arm, sel, targets), N_STEPS_TRAIN, arm.dt)
+            traj_true = control.rollout(start, true_policy(arm, sel, targets), ARM_N_STEPS, arm.dt)
             far = torch.cdist(traj_true[1], train.X).min(1).values.max()
             base = tc.learn_constraints(
                 train.X, train.U, ns_basis=100, constraint_basis=50, centres="kmeans", groups=train.traj
@@ -71,12 +76,12 @@ def main(argv=None) -> None:
                 e10 = eq10(uns_test, test.U - uns_test, N_l) / test.U.square().sum()
                 nppe = tc.nppe(test.N, N_l, test.pi, test.U) * 100
                 policy = learnt_policy(arm, model, "learn a", targets)
-                traj = control.rollout(start, policy, N_STEPS_TRAIN, arm.dt)
+                traj = control.rollout(start, policy, ARM_N_STEPS, arm.dt)
                 d = (tip(traj) - tip(traj_true)).norm(dim=-1)
-                ok = ["✓" if d[j, -1] <= CRITERION else "✗" for j in range(2)]
+                ok = ["✓" if d[j, -1] <= FIG5_CRITERION else "✗" for j in range(2)]
                 print(f"{sel:5s} {label:28s} NPPE {g(nppe)} r* {d[0, -1]:.3f} r′ {d[1, -1]:.3f}", flush=True)
                 rows.append(
-                    f"| {LABEL[sel]} | {label} | {model.rank} | {g(nppe)} | {g(e10)} "
+                    f"| {FIG5_LABEL[sel]} | {label} | {model.rank} | {g(nppe)} | {g(e10)} "
                     f"| {d[0, -1]:.3f} {ok[0]} | {d[1, -1]:.3f} {ok[1]} | {d[1].max():.3f} | {far:.2f} |"
                 )
             if sel != "xz":
@@ -92,7 +97,7 @@ def main(argv=None) -> None:
                 A = model.constraint(train.X)
                 varying = int((A.std(0).amax(-1) > 1e-9).sum())  # rows that change with the state
                 policy = learnt_policy(arm, model, "learn a", targets)
-                d = (tip(control.rollout(start, policy, N_STEPS_TRAIN, arm.dt)) - tip(traj_true)).norm(dim=-1)
+                d = (tip(control.rollout(start, policy, ARM_N_STEPS, arm.dt)) - tip(traj_true)).norm(dim=-1)
                 nppe = tc.nppe(test.N, model.projection(test.X), test.pi, test.U) * 100
                 flips.append(f"| {eps:g} | {varying} of {model.rank} | {g(nppe)} | {d[1, -1]:.3f} |")
     text = f"""# Fig. 5, Algorithm 2: row-model settings against the replay at the new target
@@ -101,7 +106,7 @@ Same data, start state and targets as `fig5.py` (50 × 50 training and test step
 u~_ns learnt once per task space (100 k-means RBFs, as in Fig. 5), then the "learn a" rows
 refitted on it with each setting. NPPE ×10⁻² and eq. (10) (normalised by Σ‖u‖²) on the test
 trajectories; then the end-effector distance between the learnt and the true-constraint rollout
-(form (b), 50 steps) at the end, for the training target r* and the new r′ (✓: ≤ {CRITERION:.3f},
+(form (b), 50 steps) at the end, for the training target r* and the new r′ (✓: ≤ {FIG5_CRITERION:.3f},
 2 % of the reach), and its maximum over the r′ path. "r′ path off data": the largest
 joint-space distance (rad) of the true r′ rollout from the nearest training state.
 Made by `python experiments/fig5_sensitivity.py` in {total.seconds:.0f} s ({machine()}).

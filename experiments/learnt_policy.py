@@ -16,7 +16,25 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, fmt, machine, parse_args, warm_up, write
+from _common import (
+    AR10_CRIT,
+    AR10_GAIN_NEW,
+    AR10_N_STEPS,
+    AR10_N_TRAJ,
+    AR10_ROLL_STEPS,
+    AR10_ROWS,
+    Batch,
+    Timer,
+    batched_projection,
+    fmt,
+    machine,
+    parse_args,
+    rollouts,
+    step1_restarts,
+    tips,
+    warm_up,
+    write,
+)
 
 import torch_constraints as tc
 from torch_constraints import control
@@ -63,16 +81,16 @@ def constant_path(trials: int) -> list[str]:
 
 
 def ar10(trials: int) -> tuple[list[str], str]:
-    import ar10 as A  # the AR10 experiment's settings and helpers
+    from torch_constraints.systems.ar10 import AR10Hand
 
-    hand = A.AR10Hand()
-    trains = hand.generate_many([2 * i for i in range(trials)], A.N_TRAJ, A.N_STEPS)
-    tests = hand.generate_many([2 * i + 1 for i in range(trials)], A.N_TRAJ, A.N_STEPS)
-    train, test = A.Batch(trains), A.Batch(tests)
-    groups = torch.arange(A.N_TRAJ * A.N_STEPS) // A.N_STEPS
+    hand = AR10Hand()
+    trains = hand.generate_many([2 * i for i in range(trials)], AR10_N_TRAJ, AR10_N_STEPS)
+    tests = hand.generate_many([2 * i + 1 for i in range(trials)], AR10_N_TRAJ, AR10_N_STEPS)
+    train, test = Batch(trains), Batch(tests)
+    groups = torch.arange(AR10_N_TRAJ * AR10_N_STEPS) // AR10_N_STEPS
     with Timer() as t:
-        U_ns, _, _, _, _ = A.step1_restarts(train, groups, 5)
-        m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **A.ROWS)
+        U_ns, _, _, _, _ = step1_restarts(train, groups, 5)
+        m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **AR10_ROWS)
         m.fit_policy(train.X, U_ns, policy="rbf", policy_basis=16, centres="kmeans")
     ev = tc.evaluate(m, test.X, test.U, N=test.N, pi=test.pi)
     B = trials
@@ -84,14 +102,14 @@ def ar10(trials: int) -> tuple[list[str], str]:
     for name in ("down", "up"):
         button = hand.remote.buttons[name]
         target = torch.cat([button, torch.full((3,), float("nan"), dtype=button.dtype)])
-        q_true = A.rollouts(hand, hand.projection, test.q0, button)
-        pol = control.projected_policy(A.batched_projection(m, B), hand.task, target, A.GAIN_NEW, learnt_pi)
-        q_l = control.rollout(test.q0, pol, A.ROLL_STEPS, hand.dt)
-        p_l, p_t = A.tips(hand, q_l)[:, -1], A.tips(hand, q_true)[:, -1]
+        q_true = rollouts(hand, hand.projection, test.q0, button)
+        pol = control.projected_policy(batched_projection(m, B), hand.task, target, AR10_GAIN_NEW, learnt_pi)
+        q_l = control.rollout(test.q0, pol, AR10_ROLL_STEPS, hand.dt)
+        p_l, p_t = tips(hand, q_l)[:, -1], tips(hand, q_true)[:, -1]
         gap = (p_l[:, :3] - p_t[:, :3]).norm(dim=-1)
         mid = (p_l[:, 3:] - p_t[:, 3:]).norm(dim=-1)  # the middle finger moves by pi only
         to_button = (p_l[:, :3] - button).norm(dim=-1)
-        ok = (gap <= A.CRIT).double().mean()
+        ok = (gap <= AR10_CRIT).double().mean()
         rows.append(
             f"| {name} | {gap.median() * 1e3:.4f} | {gap.max() * 1e3:.4f} | {ok:.0%} "
             f"| {to_button.median() * 1e3:.3f} | {mid.median() * 1e3:.3f} | {mid.max() * 1e3:.3f} |"

@@ -16,8 +16,21 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, fmt, g, machine, parse_args, state_dependent_data, warm_up, write
-from table2 import LABEL, N_STEPS, N_TRAJ, PAPER_NPPE_MEAN, Batch
+from _common import (
+    ARM_N_STEPS,
+    ARM_N_TRAJ,
+    TABLE2_LABEL,
+    TABLE2_PAPER_NPPE_MEAN,
+    Batch,
+    Timer,
+    fmt,
+    g,
+    machine,
+    parse_args,
+    state_dependent_data,
+    warm_up,
+    write,
+)
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
@@ -66,13 +79,13 @@ def main(argv=None) -> None:
     args = parse_args(ap, argv, threads=2)
     warm_up()
     arm = PlanarArm()
-    groups = torch.arange(N_TRAJ * N_STEPS) // N_STEPS
+    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
     rows = []
     with Timer() as total:
         for sel in SELECTIONS:
             ids = range(args.trials)
-            train = Batch([arm.generate(sel, N_TRAJ, N_STEPS, seed=2 * i) for i in ids])
-            test = Batch([arm.generate(sel, N_TRAJ, N_STEPS, seed=2 * i + 1) for i in ids])
+            train = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
+            test = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])
             ns = tc.learn_constraints(
                 train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups
             )
@@ -91,12 +104,13 @@ def main(argv=None) -> None:
                 change = ((e1 - e0).abs() / e0).median()
                 ok = (m0.ranks == 2).double().mean()
                 med = 100 * e0.median()
-                bound = 2 * PAPER_NPPE_MEAN[sel][0]
+                bound = 2 * TABLE2_PAPER_NPPE_MEAN[sel][0]
                 pick = picks(m0) if ridge == "auto" else "–"
                 print(f"{sel} row_ridge {lab(ridge)}: NPPE {fmt(e0)}, change {g(change)}", flush=True)
                 rows.append(
-                    f"| {LABEL[sel]} | {lab(ridge)} | {fmt(e0)} | {'✓' if med <= bound else '✗'} {bound:.3g} "
-                    f"| {ok:.0%} | {g(change)} | {g((e1 - e0).abs().max() * 100)} "
+                    f"| {TABLE2_LABEL[sel]} | {lab(ridge)} | {fmt(e0)} "
+                    f"| {'✓' if med <= bound else '✗'} {bound:.3g} | {ok:.0%} | {g(change)} "
+                    f"| {g((e1 - e0).abs().max() * 100)} "
                     f"| {secs / args.trials:.1f} | {pick} |"
                 )
         # The toy constraint that turns with the state (table1.py's check, same data).

@@ -17,9 +17,19 @@ from __future__ import annotations
 import argparse
 
 import torch
-from _common import Timer, evaluate, g, machine, parse_args, warm_up, write
-from bench import machine_probe
-from table2 import N_STEPS, N_TRAJ, Batch
+from _common import (
+    ARM_N_STEPS,
+    ARM_N_TRAJ,
+    Batch,
+    Timer,
+    evaluate,
+    g,
+    machine,
+    machine_probe,
+    parse_args,
+    warm_up,
+    write,
+)
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
@@ -45,9 +55,9 @@ def arm_step1(trials: int) -> list[str]:
     """Step 1 of Table II's first ``trials`` (x, z) trials (its data, seeds and options) under
     ``ARM_CONFIGS``: seconds of the batched call and test NNCE."""
     arm = PlanarArm()
-    groups = torch.arange(N_TRAJ * N_STEPS) // N_STEPS
-    train = Batch([arm.generate("xz", N_TRAJ, N_STEPS, seed=2 * i) for i in range(trials)])
-    test = Batch([arm.generate("xz", N_TRAJ, N_STEPS, seed=2 * i + 1) for i in range(trials)])
+    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
+    train = Batch([arm.generate("xz", ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in range(trials)])
+    test = Batch([arm.generate("xz", ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in range(trials)])
     rows, base = [], None
     for label, kw in ARM_CONFIGS:
         with Timer() as t:

@@ -23,7 +23,19 @@ import hashlib
 from pathlib import Path
 
 import torch
-from _common import Timer, fmt, machine, parse_args, warm_up, write
+from _common import (
+    ARM_N_STEPS,
+    ARM_N_TRAJ,
+    TABLE2_LABEL,
+    TABLE2_PAPER_NPPE_MEAN,
+    Batch,
+    Timer,
+    fmt,
+    machine,
+    parse_args,
+    warm_up,
+    write,
+)
 
 import torch_constraints as tc
 from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
@@ -33,29 +45,17 @@ PAPER = {  # Table II, x 1e-2, mean ± s.d.: NNCE, (NPPE, NPOE) learn a, (NPPE, 
     "xpsi": ("3.89 ± 1.10", ("7.79 ± 12.0", "2.14 ± 6.48"), ("0.32 ± 1.42", "2.53 ± 1.11")),
     "zpsi": ("0.61 ± 0.60", ("2.80 ± 2.59", "0.43 ± 0.24"), ("0.24 ± 0.51", "0.14 ± 0.25")),
 }
-PAPER_NPPE_MEAN = {"xz": (3.54, 0.30), "xpsi": (7.79, 0.32), "zpsi": (2.80, 0.24)}
-LABEL = {"xz": "Λ(x,z)", "xpsi": "Λ(x,ψ)", "zpsi": "Λ(z,ψ)"}
-N_TRAJ, N_STEPS = 50, 50
-
-
-def stack(datas, key):
-    return torch.stack([getattr(d, key) for d in datas])
-
-
-class Batch:
-    """B datasets of one task space stacked along a leading batch dimension."""
-
-    def __init__(self, datas):
-        for key in ("X", "U", "N", "pi", "u_ns", "u_ts"):
-            setattr(self, key, stack(datas, key))
 
 
 def cache_key(args) -> str:
     """What a cached batch depends on: the library's source and URDFs, torch, the threads and
-    the options of this script (a change of any makes every cached batch stale)."""
+    the options and code of this script (with the shared ``_common.py``; a change of any makes
+    every cached batch stale)."""
     root = Path(tc.__file__).resolve().parent
+    here = Path(__file__).resolve()
     h = hashlib.sha256()
-    for f in sorted([*root.rglob("*.py"), *(root.parent / "urdf").glob("*.urdf"), Path(__file__)]):
+    own = [here, here.with_name("_common.py")]
+    for f in sorted([*root.rglob("*.py"), *(root.parent / "urdf").glob("*.urdf"), *own]):
         h.update(f.read_bytes())
     h.update(f"{torch.__version__} {torch.get_num_threads()} {args.batch} {args.dt}".encode())
     return h.hexdigest()[:16]
@@ -64,7 +64,7 @@ def cache_key(args) -> str:
 def run(arm: PlanarArm, selection: str, trials: range, batch: int, cache: Path | None = None):
     """Both methods on ``trials`` of one task space; returns per-trial errors, ranks, seconds.
     With ``cache`` (a folder) finished batches are loaded from and saved to it."""
-    groups = torch.arange(N_TRAJ * N_STEPS) // N_STEPS  # trajectory index of every sample
+    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS  # trajectory index of every sample
 
     def phi(X):  # candidate rows: the task Jacobian, rows (x, z, psi)
         return arm.task(X)[1]
@@ -82,8 +82,8 @@ def run(arm: PlanarArm, selection: str, trials: range, batch: int, cache: Path |
                 seconds[key] += got["seconds"][key]
             print(f"  {selection} trials {ids.start}-{ids.stop - 1}: from {path}", flush=True)
             continue
-        train = Batch([arm.generate(selection, N_TRAJ, N_STEPS, seed=2 * i) for i in ids])
-        test = Batch([arm.generate(selection, N_TRAJ, N_STEPS, seed=2 * i + 1) for i in ids])
+        train = Batch([arm.generate(selection, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
+        test = Batch([arm.generate(selection, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])
         with Timer() as t1:
             ns = tc.learn_constraints(
                 train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups
@@ -160,11 +160,11 @@ def main(argv=None) -> None:
             ok = (e["rank"] == 2).double().mean().item()
             nnce = fmt(e["NNCE"]) if j == 0 else "″"
             rows.append(
-                f"| {LABEL[sel]} | {nnce} | {paper[0] if j == 0 else ''} | learn {key} | {fmt(e['NPPE'])} "
-                f"| {paper[1 + j][0]} | {fmt(e['NPOE'])} | {paper[1 + j][1]} | {ok:.0%} |"
+                f"| {TABLE2_LABEL[sel]} | {nnce} | {paper[0] if j == 0 else ''} | learn {key} "
+                f"| {fmt(e['NPPE'])} | {paper[1 + j][0]} | {fmt(e['NPOE'])} | {paper[1 + j][1]} | {ok:.0%} |"
             )
             med = 100 * e["NPPE"].median().item()
-            bound = PAPER_NPPE_MEAN[sel][j] * (2 if key == "a" else 1)
+            bound = TABLE2_PAPER_NPPE_MEAN[sel][j] * (2 if key == "a" else 1)
             checks.append((sel, key, med, bound, ok))
         a_med, l_med = (100 * res[k]["NPPE"].median().item() for k in ("a", "λ"))
         checks.append((sel, "λ ≤ a", l_med, a_med, 1.0))
@@ -173,17 +173,17 @@ def main(argv=None) -> None:
     for sel, key, med, bound, ok in checks:
         if key == "λ ≤ a":
             lines.append(
-                f"* {LABEL[sel]}: learn λ median {med:.3g} ≤ learn a median {bound:.3g}: "
+                f"* {TABLE2_LABEL[sel]}: learn λ median {med:.3g} ≤ learn a median {bound:.3g}: "
                 f"{'✓' if med <= bound else '✗'}"
             )
         else:
             rule = "2× the paper's mean" if key == "a" else "the paper's mean"
             lines.append(
-                f"* {LABEL[sel]}, learn {key}: NPPE median {med:.3g} ≤ {bound:.3g} ({rule}): "
+                f"* {TABLE2_LABEL[sel]}, learn {key}: NPPE median {med:.3g} ≤ {bound:.3g} ({rule}): "
                 f"{'✓' if med <= bound else '✗'}; correct rank {ok:.0%} {'✓' if ok >= 0.95 else '✗'}"
             )
     timing = "\n".join(
-        f"| {LABEL[s]} | {t['step1']:.2f} | {t['a']:.2f} | {t['λ']:.2f} "
+        f"| {TABLE2_LABEL[s]} | {t['step1']:.2f} | {t['a']:.2f} | {t['λ']:.2f} "
         f"| {t['step1'] + t['a']:.2f} | {t['step1'] + t['λ']:.2f} |"
         for s, t in per_trial.items()
     )
