@@ -2,9 +2,9 @@
 
 Helpers (evaluation on test data, Markdown output, ``parse_args`` with ``--threads`` and
 ``--results-dir``, timing, the machine), and the set-ups that more than one script uses: the
-planar arm's data and Fig. 5's learning and rollouts (``table2.py``, ``fig5.py`` and the
-investigations built on them), the AR10 hand's settings and rollouts (``ar10.py``,
-``learnt_policy.py``).
+planar arm's data and Fig. 5's learning and rollouts (``table2.py``, ``fig5.py`` and their
+ablations), the AR10 hand's settings and rollouts (``ar10.py``, ``ablations/learnt_policy.py``).
+Scripts in ``experiments/ablations/`` import it with ``experiments/`` put on ``sys.path``.
 """
 
 from __future__ import annotations

@@ -9,15 +9,23 @@ of ``table1.py``, 150 trials) is rerun with fewer iterations (``select_iter``) o
 iterations, then only the best few the rest), each configuration timed over the three batched
 calls (best of ``--repeats``). Writes ``experiments/results/step1_budget.md``.
 
-    python experiments/step1_budget.py [--repeats 3]
+    python experiments/ablations/step1_budget.py [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import (
+
+import torch_constraints as tc
+from torch_constraints.systems import toy
+from torch_constraints.systems.planar_arm import PlanarArm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import (  # noqa: E402
     ARM_N_STEPS,
     ARM_N_TRAJ,
     Batch,
@@ -30,10 +38,6 @@ from _common import (
     warm_up,
     write,
 )
-
-import torch_constraints as tc
-from torch_constraints.systems import toy
-from torch_constraints.systems.planar_arm import PlanarArm
 
 CONFIGS = [
     ("defaults (select_iter = 30, ns_restarts = 2)", {}),
@@ -114,7 +118,7 @@ Table I with the paper's settings (M = 16 both steps; `table1.py`'s data and see
 trials, one batched call per policy). Seconds: the three calls, best of {args.repeats} repeats
 interleaved over the configurations (share of the defaults' time); NPPE ×10⁻² on test data,
 median / mean, and the correct-rank rate.
-Made by `python experiments/step1_budget.py` ({machine()}). Machine probe (see `bench.md`):
+Made by `python experiments/ablations/step1_budget.py` ({machine()}). Machine probe (see `bench.md`):
 {before[0]:.0f} GFLOP/s before, {after[0]:.0f} after. Compare the rows with each other, not with
 other files' seconds; even so the shares move by up to ~15 % between runs of this script on
 these shared machines (`ns_restarts = 1`: 81 % and 96 % in two runs before the repeats were interleaved).

@@ -7,15 +7,24 @@ trajectories) are set against the end-effector distance between its rollout and 
 true-constraint rollout, for the training target and the new r′ (form (b), as in Fig. 5).
 Writes ``experiments/results/fig5_sensitivity.md``.
 
-    python experiments/fig5_sensitivity.py
+    python experiments/ablations/fig5_sensitivity.py
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import (
+
+import torch_constraints as tc
+from torch_constraints import control
+from torch_constraints.objectives import eq10
+from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import (  # noqa: E402
     ARM_N_STEPS,
     ARM_N_TRAJ,
     FIG5_CRITERION,
@@ -31,11 +40,6 @@ from _common import (
     warm_up,
     write,
 )
-
-import torch_constraints as tc
-from torch_constraints import control
-from torch_constraints.objectives import eq10
-from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
 
 SETTINGS = [  # label, learn_constraints options of the rows (Fig. 5 / Table II: the first)
     ("M = 50 (Fig. 5's setting)", {"constraint_basis": 50}),
@@ -109,7 +113,7 @@ trajectories; then the end-effector distance between the learnt and the true-con
 (form (b), 50 steps) at the end, for the training target r* and the new r′ (✓: ≤ {FIG5_CRITERION:.3f},
 2 % of the reach), and its maximum over the r′ path. "r′ path off data": the largest
 joint-space distance (rad) of the true r′ rollout from the nearest training state.
-Made by `python experiments/fig5_sensitivity.py` in {total.seconds:.0f} s ({machine()}).
+Made by `python experiments/ablations/fig5_sensitivity.py` in {total.seconds:.0f} s ({machine()}).
 
 | task space | rows | rank | NPPE | eq. (10) | r* final | r′ final | r′ max | r′ path off data |
 |---|---|---|---|---|---|---|---|---|

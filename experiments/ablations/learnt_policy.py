@@ -8,15 +8,23 @@ data): NPPE and seconds. (3) AR10 hand (§IV-C, as experiments/ar10.py, fewer tr
 replayed to the other button with π̃ learnt too, against the true-everything rollout.
 Writes ``experiments/results/learnt_policy.md``.
 
-    python experiments/learnt_policy.py [--trials 50] [--ar10-trials 3]
+    python experiments/ablations/learnt_policy.py [--trials 50] [--ar10-trials 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import (
+
+import torch_constraints as tc
+from torch_constraints import control
+from torch_constraints.systems import toy
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import (  # noqa: E402
     AR10_CRIT,
     AR10_GAIN_NEW,
     AR10_N_STEPS,
@@ -35,10 +43,6 @@ from _common import (
     warm_up,
     write,
 )
-
-import torch_constraints as tc
-from torch_constraints import control
-from torch_constraints.systems import toy
 
 
 def toy_policies(trials: int) -> list[str]:
@@ -145,9 +149,11 @@ def main(argv=None) -> None:
         pol_rows = toy_policies(args.trials)
         const_rows = constant_path(args.trials)
         ar_rows, ar_info = ar10(args.ar10_trials) if args.ar10_trials > 0 else ([], "not run")
+    cmd = "python experiments/ablations/learnt_policy.py"
+    cmd += f" --trials {args.trials} --ar10-trials {args.ar10_trials}"
     text = f"""# From data alone: learnt null-space policy π̃, constant-constraint fast path
 
-Made by `python experiments/learnt_policy.py --trials {args.trials} --ar10-trials {args.ar10_trials}`
+Made by `{cmd}`
 in {total.seconds:.0f} s ({machine()}). Errors ×10⁻², mean ± s.d. (median).
 
 ## 1. Toy: π̃ learnt after steps 1–3 (`learn_constraints(X, U, policy="rbf")`, 16 RBFs)

@@ -9,15 +9,24 @@ members end within the criterion. Last, where single fits go wrong: the rows ref
 *true* u_ns (``null_space_component=``), against step 1's u~_ns and its direction error.
 Writes ``experiments/results/fig5_ensemble.md``.
 
-    python experiments/fig5_ensemble.py
+    python experiments/ablations/fig5_ensemble.py
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import (
+
+import torch_constraints as tc
+from torch_constraints import control
+from torch_constraints.ensemble import ConstraintEnsemble
+from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import (  # noqa: E402
     ARM_N_STEPS,
     ARM_N_TRAJ,
     FIG5_CRITERION,
@@ -32,11 +41,6 @@ from _common import (
     warm_up,
     write,
 )
-
-import torch_constraints as tc
-from torch_constraints import control
-from torch_constraints.ensemble import ConstraintEnsemble
-from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
 
 SETS = (range(0, 6), range(6, 12))
 
@@ -102,7 +106,7 @@ Same data, start state and targets as `fig5.py`; "learn a" models with Fig. 5's 
 (`ns_basis=100, constraint_basis=50, centres="kmeans", groups=traj`) and seeds 0…11, in two
 disjoint sets of six. Distances: end effector at the end of the 50-step form (b) rollout, to
 the true-constraint rollout (✓: ≤ {FIG5_CRITERION:.3f}, 2 % of the reach).
-Made by `python experiments/fig5_ensemble.py` in {total.seconds:.0f} s ({machine()}).
+Made by `python experiments/ablations/fig5_ensemble.py` in {total.seconds:.0f} s ({machine()}).
 
 ## Ensembles (`tc.ConstraintEnsemble` of the set's first 3 or all 6 members)
 

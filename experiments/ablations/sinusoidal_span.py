@@ -12,20 +12,24 @@ so the joint minimum is N spanned by the bottom eigenvectors of U^T (I - H) U, H
 of beta: a closed form, free of local minima and of eq. (6). Writes
 ``experiments/results/sinusoidal_span.md``.
 
-    python experiments/sinusoidal_span.py
+    python experiments/ablations/sinusoidal_span.py
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import Timer, evaluate, g, machine, parse_args, state_dependent_data, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints._ops import linear_solve
 from torch_constraints.basis import RBFBasis
 from torch_constraints.systems import toy
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import Timer, evaluate, g, machine, parse_args, state_dependent_data, warm_up, write  # noqa: E402
 
 
 def joint_eq10_projection(
@@ -122,7 +126,7 @@ def main(argv=None) -> None:
 
 Table I's sinusoidal trials (50 × 150 training points, 150 test points, seed of `table1.py`);
 NPPE ×10⁻² on test data (the paper: 0.011 ± 0.017; the issue's target: median ≤ 0.5).
-Made by `python experiments/sinusoidal_span.py` ({machine()}).
+Made by `python experiments/ablations/sinusoidal_span.py` ({machine()}).
 
 ## The library, by step-1 basis
 

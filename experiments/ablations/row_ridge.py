@@ -8,15 +8,23 @@ the state (``table1.py``'s check). Stability: each fit is repeated from u~_ns ×
 (ξ standard normal, seeded) — a change at the rounding level — and the relative change of the
 trial's NPPE is reported. Writes ``experiments/results/row_ridge.md``.
 
-    python experiments/row_ridge.py [--trials 10]
+    python experiments/ablations/row_ridge.py [--trials 10]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import (
+
+import torch_constraints as tc
+from torch_constraints.systems import toy
+from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import (  # noqa: E402
     ARM_N_STEPS,
     ARM_N_TRAJ,
     TABLE2_LABEL,
@@ -31,10 +39,6 @@ from _common import (
     warm_up,
     write,
 )
-
-import torch_constraints as tc
-from torch_constraints.systems import toy
-from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
 
 RIDGES = (0.0, 1e-4, 1e-3, "auto")
 EPS = 1e-12
@@ -125,6 +129,7 @@ def main(argv=None) -> None:
             print(f"state-dependent toy, row_ridge {lab(ridge)}: NPPE median {g(e.median())}, ranks {ranks}")
             toy_rows.append(f"| {lab(ridge)} | {g(e.median())} | {g(e.max())} | {ranks} | {pick} |")
         noisy_rows = noisy_toy(0.05) + noisy_toy(0.1)
+    cmd = f"python experiments/ablations/row_ridge.py --trials {args.trials}"
     text = f"""# Algorithm 2 on the planar arm: a ridge on the state-dependent rows
 
 The first {args.trials} trials of Table II per task space (`table2.py`'s data and seeds; Table II
@@ -136,7 +141,7 @@ median. "change": median over trials of |NPPE′ − NPPE| / NPPE, where NPPE′
 u~_ns × (1 + 10⁻¹² ξ) — a rounding-level change; "max Δ": the largest |NPPE′ − NPPE| (×10⁻²);
 "ridged": trials where `row_ridge="auto"` chose 1e-4 over 0 (by held-out eq. 10 of the
 state-dependent row models, on the split that picks the row model).
-Made by `python experiments/row_ridge.py --trials {args.trials}` in {total.seconds:.0f} s ({machine()}).
+Made by `{cmd}` in {total.seconds:.0f} s ({machine()}).
 
 | constraint | row_ridge | NPPE | ≤ 2× paper | correct rank | change | max Δ | s/trial (rows) | ridged |
 |---|---|---|---|---|---|---|---|---|

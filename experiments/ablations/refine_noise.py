@@ -2,18 +2,22 @@
 on U (a fraction of its standard deviation, as in Fig. 4), 50 trials of 150 points per level,
 learnt with and without the joint refit of eq. (10). Writes ``experiments/results/refine_noise.md``.
 
-    python experiments/refine_noise.py
+    python experiments/ablations/refine_noise.py
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import Timer, g, machine, parse_args, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import Timer, g, machine, parse_args, warm_up, write  # noqa: E402
 
 NOISE = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2)
 
@@ -53,7 +57,7 @@ Table I's toy (150 training points, noise-free test points, a new constraint ang
 {args.trials} trials per row, training seed 5, test seed 6), Gaussian noise on U of the given
 fraction of its standard deviation (as in Fig. 4). Test NPPE ×10⁻² (median, mean) and the
 correct-rank rate, with the defaults (Algorithm 2 as written) and with `refine="eq10"` (the rank
-is the same: the refit keeps step 3's). Made by `python experiments/refine_noise.py` in
+is the same: the refit keeps step 3's). Made by `python experiments/ablations/refine_noise.py` in
 {total.seconds:.0f} s ({machine()}).
 
 | π | noise | default: NPPE median | mean | rank | refine = eq10: NPPE median | mean | rank |
