@@ -179,96 +179,20 @@ def test_jacobian_features_are_the_planar_task_rows():
 
 
 def test_help(capsys):
-    rc, out, _ = call(capsys, "reproduce", "--help")
-    assert rc == 0 and "--quick" in out and "table1" in out and "--results-dir" in out
+    rc, out, _ = call(capsys, "--help")
+    assert rc == 0 and "fit" in out and "evaluate" in out
     for sub in ("fit", "evaluate"):
         rc, out, _ = call(capsys, sub, "--help")
         assert rc == 0 and "usage: torch-constraints " + sub in out
 
 
-def test_reproduce_quick_real_script(tmp_path):
-    """fig4 with one trial (~10 s): results in the given folder, experiments/results untouched."""
-    committed = [cli.EXPERIMENTS_DIR / "results" / f for f in ("fig4.md", "fig4.png")]
-    before = [p.stat().st_mtime if p.exists() else None for p in committed]
-    out = tmp_path / "res"
-    r = run_cli("reproduce", "fig4", "--quick", "--trials", "1", "--results-dir", out, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert (out / "fig4.md").is_file() and (out / "fig4.png").is_file()
-    assert "over 1 trials" in (out / "fig4.md").read_text()
-    assert f"results written to {out}" in r.stdout
-    assert [p.stat().st_mtime if p.exists() else None for p in committed] == before
-
-
-# ----------------------------------------------------------------------------- reproduce logic
-FAKE_COMMON = """\
-from pathlib import Path
-RESULTS = Path(__file__).resolve().parent / "results"
-def write(name, text):
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / name).write_text(text)
-"""
-FAKE_SCRIPT = """\
-import sys
-from _common import write
-if __name__ == "__main__":
-    write("{name}.md", " ".join(sys.argv[1:]))
-"""
-
-
-@pytest.fixture
-def fake_experiments(tmp_path, monkeypatch):
-    exp = tmp_path / "experiments"
-    exp.mkdir()
-    (exp / "_common.py").write_text(FAKE_COMMON)
-    for name in cli.EXPERIMENTS:
-        (exp / f"{name}.py").write_text(FAKE_SCRIPT.format(name=name))
-    monkeypatch.setattr(cli, "EXPERIMENTS_DIR", exp)
-    monkeypatch.chdir(tmp_path)
-    return exp
-
-
-def test_reproduce_all_quick_goes_elsewhere(fake_experiments, tmp_path, capfd):
-    assert cli.main(["reproduce", "all", "--quick", "--trials", "3"]) == 0
-    out = capfd.readouterr().out
-    quick = tmp_path / cli.QUICK_DIR
-    got = {p.stem: p.read_text() for p in quick.glob("*.md")}
-    assert got == {
-        "table1": "--trials 3",
-        "fig4": "--trials 3",
-        "table2": "--batch 1 --trials 3",
-        "fig5": "--quick",
-        "ar10": "--batch 1 --restarts 1 --trials 3",
-    }
-    assert not (fake_experiments / "results").exists()
-    assert "fig5.py has no --trials" in out and f"results written to {quick}" in out
-
-
-def test_reproduce_full_writes_the_committed_results(fake_experiments, capfd):
-    assert cli.main(["reproduce", "table1", "--trials", "5"]) == 0
-    assert (fake_experiments / "results" / "table1.md").read_text() == "--trials 5"
-    assert cli.main(["reproduce", "fig5", "--device", "cpu"]) == 0
-    assert (fake_experiments / "results" / "fig5.md").read_text() == ""
-
-
-def test_reproduce_guards_the_committed_results(fake_experiments, tmp_path, capfd):
-    (fake_experiments / "fig4.py").write_text(  # ignores the redirection
-        "from pathlib import Path\nd = Path(__file__).parent / 'results'\n"
-        "d.mkdir()\n(d / 'x.md').write_text('')\n"
-    )
-    assert cli.main(["reproduce", "fig4", "--quick"]) == 0
-    assert "warning: x.md in" in capfd.readouterr().err
-
-
-def test_reproduce_errors(fake_experiments, monkeypatch, capsys):
-    rc, _, err = call(capsys, "reproduce", "table1", "--device", "cuda")
-    assert_error(rc, err, "CPU only")
-    rc, _, err = call(capsys, "reproduce", "table3")
-    assert_error(rc, err, "invalid choice: 'table3'")
-    rc, _, err = call(capsys, "reproduce", "table1", "--trials", "0")
-    assert_error(rc, err, "--trials", "positive integer")
-    monkeypatch.setattr(cli, "EXPERIMENTS_DIR", fake_experiments.parent / "nowhere")
+def test_no_reproduce_subcommand(capsys):
+    """The experiment scripts run through experiments/run.py; the library knows nothing of them."""
+    rc, out, _ = call(capsys, "--help")
+    assert "reproduce" not in out and "experiments" not in out
     rc, _, err = call(capsys, "reproduce", "table1")
-    assert_error(rc, err, "source checkout")
+    assert_error(rc, err, "invalid choice: 'reproduce'")
+    assert not any(hasattr(cli, a) for a in ("cmd_reproduce", "EXPERIMENTS", "EXPERIMENTS_DIR", "QUICK_DIR"))
 
 
 # ----------------------------------------------------------------------------- bad input

@@ -8,7 +8,6 @@ Subcommands:
   ``--link`` of ``--urdf`` at ``q = x``). Writes ``MODEL`` and the sidecar ``MODEL.json``.
 * ``evaluate MODEL DATA``: rank, eq. (10) on ``DATA`` and, where ``DATA`` holds ground truth,
   NPPE (eq. 14), NPOE (eq. 15), NNCE (eq. 16).
-* ``reproduce NAME``: run the experiment scripts of ``experiments/`` (a source checkout).
 
 Bad input (files, columns, values, options) exits with status 2 and one line on stderr,
 ``torch-constraints: error: <reason>`` (set ``TORCH_CONSTRAINTS_DEBUG=1`` for the traceback).
@@ -21,7 +20,6 @@ import contextlib
 import json
 import math
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -30,36 +28,10 @@ from .basis import CENTRES
 from .trainer import REFINES
 
 PROG = "torch-constraints"
-#: The repository's experiment scripts (present in a source checkout / editable install).
-EXPERIMENTS_DIR = Path(__file__).resolve().parents[1] / "experiments"
-#: ``name: (takes --trials, arguments of a --quick smoke run)``; ``--trials`` overrides the quick one.
-EXPERIMENTS = {
-    "table1": (True, ["--trials", "2"]),
-    "fig4": (True, ["--trials", "2"]),
-    "table2": (True, ["--trials", "1", "--batch", "1"]),
-    "fig5": (False, ["--quick"]),
-    "ar10": (True, ["--trials", "1", "--batch", "1", "--restarts", "1"]),
-}
-QUICK_DIR = Path("runs") / "reproduce-quick"
 #: Rows of a link's geometric Jacobian (:meth:`KinematicChain.jacobian`).
 JACOBIAN_ROWS = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
 METRICS = (("NPPE", "eq. 14", ("N", "pi")), ("NPOE", "eq. 15", ("u_ns",)), ("NNCE", "eq. 16", ("u_ns",)))
 SIDECAR_FORMAT = "torch_constraints.cli.model"
-
-# Run an experiment script with experiments/_common.RESULTS pointed elsewhere (the scripts
-# write all their files through it), exactly as ``python experiments/NAME.py ARGS`` otherwise.
-_SHIM = """\
-import runpy, sys
-from pathlib import Path
-script, results = sys.argv[1], sys.argv[2]
-sys.path[0] = str(Path(script).parent)
-import _common
-if not hasattr(_common, "RESULTS"):
-    sys.exit("torch-constraints: error: experiments/_common.py has no RESULTS folder to redirect")
-_common.RESULTS = Path(results)
-sys.argv = [script, *sys.argv[3:]]
-runpy.run_path(script, run_name="__main__")
-"""
 
 
 class CLIError(Exception):
@@ -124,13 +96,6 @@ def _nonneg_int(s: str) -> int:
         v = -1
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {s!r}")
-    return v
-
-
-def _pos_int(s: str) -> int:
-    v = _nonneg_int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}")
     return v
 
 
@@ -407,67 +372,6 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
-# ------------------------------------------------------------------------------ reproduce
-def _snapshot(folder: Path) -> dict[str, float]:
-    return {p.name: p.stat().st_mtime for p in folder.iterdir() if p.is_file()} if folder.is_dir() else {}
-
-
-def cmd_reproduce(args) -> int:
-    """Run experiment scripts of ``experiments/`` (one subprocess each, ``sys.executable``)."""
-    if not (EXPERIMENTS_DIR / "_common.py").is_file():
-        raise CLIError(
-            f"no experiment scripts at {EXPERIMENTS_DIR}: 'reproduce' needs a source checkout "
-            "(pip install -e .) of the repository"
-        )
-    if args.device is not None and args.device.split(":")[0] != "cpu":
-        raise CLIError(
-            f"--device {args.device}: the experiment scripts run on the CPU only (they take no device "
-            "option); use 'torch-constraints fit --device' to learn on a GPU"
-        )
-    committed = EXPERIMENTS_DIR / "results"
-    results = Path(args.results_dir) if args.results_dir else (QUICK_DIR if args.quick else committed)
-    results = results.resolve()
-    redirect = results != committed.resolve()
-    names = list(EXPERIMENTS) if args.name == "all" else [args.name]
-    results.mkdir(parents=True, exist_ok=True)
-    before = _snapshot(committed)
-    for name in names:
-        takes_trials, quick = EXPERIMENTS[name]
-        script_args = list(quick) if args.quick else []
-        if args.trials is not None:
-            if takes_trials:
-                if "--trials" in script_args:
-                    i = script_args.index("--trials")
-                    del script_args[i : i + 2]
-                script_args += ["--trials", str(args.trials)]
-            else:
-                print(f"note: {name}.py has no --trials option (one training set per task space); ignored")
-        script = EXPERIMENTS_DIR / f"{name}.py"
-        shown = " ".join([f"python experiments/{name}.py", *script_args])
-        print(f"== {name}: {shown}" + (f"  (results -> {results})" if redirect else ""), flush=True)
-        cmd = [sys.executable, os.fspath(script), *script_args]
-        if redirect:
-            cmd = [sys.executable, "-c", _SHIM, os.fspath(script), os.fspath(results), *script_args]
-        t0 = time.time()
-        rc = subprocess.call(cmd)
-        if rc != 0:
-            print(f"{PROG}: {name}.py failed (exit status {rc})", file=sys.stderr)
-            return 1
-        new = sorted(p.name for p in results.iterdir() if p.is_file() and p.stat().st_mtime >= t0 - 1)
-        print(
-            f"== {name}: done in {time.time() - t0:.0f} s; wrote {', '.join(new) or 'nothing'} in {results}"
-        )
-    if redirect:
-        changed = sorted(k for k, v in _snapshot(committed).items() if before.get(k) != v)
-        if changed:  # by a script that ignores the redirection, or by another process
-            print(
-                f"{PROG}: warning: {', '.join(changed)} in {committed} changed during the run",
-                file=sys.stderr,
-            )
-    print(f"results written to {results}")
-    return 0
-
-
 # ------------------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
     fmt = _Help
@@ -480,7 +384,6 @@ def build_parser() -> argparse.ArgumentParser:
         "  torch-constraints fit arm.npz --out arm.pt --features jacobian \\\n"
         "      --urdf urdf/planar_3link.urdf --link end_effector\n"
         "  torch-constraints evaluate model.pt test.npz\n"
-        "  torch-constraints reproduce table1 --quick\n"
         "Run 'torch-constraints COMMAND --help' for a command's options.",
         formatter_class=_RawHelp,
     )
@@ -558,31 +461,6 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
     e.set_defaults(func=cmd_evaluate)
 
-    r = sub.add_parser(
-        "reproduce",
-        help="run the paper's experiments (experiments/*.py)",
-        description="Run experiments/NAME.py of a source checkout (the paper's Tables I-II, Figs. 4-5 "
-        "and the AR10 hand). Results go to experiments/results, replacing the committed ones; "
-        f"with --quick to {QUICK_DIR}/ (under the current folder) unless --results-dir is given.",
-        epilog="--quick runs: "
-        + "; ".join(f"{n} {' '.join(a)}" for n, (_, a) in EXPERIMENTS.items())
-        + ". They take seconds (fig4) to minutes (table1, table2, ar10: parts of these scripts do not "
-        "shrink with --trials).",
-        formatter_class=fmt,
-    )
-    r.add_argument("name", choices=(*EXPERIMENTS, "all"), help="experiment to run")
-    r.add_argument(
-        "--trials", type=_pos_int, default=None, metavar="N", help="trials (default: the script's)"
-    )
-    r.add_argument(
-        "--quick",
-        action="store_true",
-        help="tiny smoke run (few trials; fig5: few RBFs), not the paper's numbers; "
-        "written outside experiments/results",
-    )
-    r.add_argument("--results-dir", metavar="DIR", help="write the results here instead")
-    r.add_argument("--device", default=None, help="only 'cpu': the scripts take no device")
-    r.set_defaults(func=cmd_reproduce)
     return p
 
 
