@@ -134,7 +134,7 @@ def test_eq10_is_eq8_plus_eq9_random_batched():
 
 def test_eq10_with_u_ts_from_u_is_distance_to_projected_u():
     """For a projector N and u_ts = u - u_ns, eq. (10) = sum ||u_ns - N u||^2: its minimum over
-    u_ns for fixed N is N u (the identity behind experiments/sinusoidal_span.py)."""
+    u_ns for fixed N is N u (the identity behind experiments/ablations/sinusoidal_span.py)."""
     g = _gen(5)
     A = torch.randn(4, 6, 2, 5, generator=g, dtype=DT)  # (B, N, S, Q), state-dependent
     Nm = null_space_projector(A)
