@@ -9,21 +9,35 @@ of ``table1.py``, 150 trials) is rerun with fewer iterations (``select_iter``) o
 iterations, then only the best few the rest), each configuration timed over the three batched
 calls (best of ``--repeats``). Writes ``experiments/results/step1_budget.md``.
 
-    python experiments/step1_budget.py [--repeats 3]
+    python experiments/ablations/step1_budget.py [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import Timer, evaluate, g, machine, parse_args, warm_up, write
-from bench import machine_probe
-from table2 import N_STEPS, N_TRAJ, Batch
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import PlanarArm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import (  # noqa: E402
+    ARM_N_STEPS,
+    ARM_N_TRAJ,
+    Batch,
+    Timer,
+    evaluate,
+    g,
+    machine,
+    machine_probe,
+    parse_args,
+    warm_up,
+    write,
+)
 
 CONFIGS = [
     ("defaults (select_iter = 30, ns_restarts = 2)", {}),
@@ -45,9 +59,9 @@ def arm_step1(trials: int) -> list[str]:
     """Step 1 of Table II's first ``trials`` (x, z) trials (its data, seeds and options) under
     ``ARM_CONFIGS``: seconds of the batched call and test NNCE."""
     arm = PlanarArm()
-    groups = torch.arange(N_TRAJ * N_STEPS) // N_STEPS
-    train = Batch([arm.generate("xz", N_TRAJ, N_STEPS, seed=2 * i) for i in range(trials)])
-    test = Batch([arm.generate("xz", N_TRAJ, N_STEPS, seed=2 * i + 1) for i in range(trials)])
+    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
+    train = Batch([arm.generate("xz", ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in range(trials)])
+    test = Batch([arm.generate("xz", ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in range(trials)])
     rows, base = [], None
     for label, kw in ARM_CONFIGS:
         with Timer() as t:
@@ -104,7 +118,7 @@ Table I with the paper's settings (M = 16 both steps; `table1.py`'s data and see
 trials, one batched call per policy). Seconds: the three calls, best of {args.repeats} repeats
 interleaved over the configurations (share of the defaults' time); NPPE ×10⁻² on test data,
 median / mean, and the correct-rank rate.
-Made by `python experiments/step1_budget.py` ({machine()}). Machine probe (see `bench.md`):
+Made by `python experiments/ablations/step1_budget.py` ({machine()}). Machine probe (see `bench.md`):
 {before[0]:.0f} GFLOP/s before, {after[0]:.0f} after. Compare the rows with each other, not with
 other files' seconds; even so the shares move by up to ~15 % between runs of this script on
 these shared machines (`ns_restarts = 1`: 81 % and 96 % in two runs before the repeats were interleaved).

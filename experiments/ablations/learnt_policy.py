@@ -8,19 +8,41 @@ data): NPPE and seconds. (3) AR10 hand (§IV-C, as experiments/ar10.py, fewer tr
 replayed to the other button with π̃ learnt too, against the true-everything rollout.
 Writes ``experiments/results/learnt_policy.md``.
 
-    python experiments/learnt_policy.py [--trials 50] [--ar10-trials 3]
+    python experiments/ablations/learnt_policy.py [--trials 50] [--ar10-trials 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import Timer, fmt, machine, parse_args, warm_up, write
 
 import torch_constraints as tc
 from torch_constraints import control
 from torch_constraints.systems import toy
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import (  # noqa: E402
+    AR10_CRIT,
+    AR10_GAIN_NEW,
+    AR10_N_STEPS,
+    AR10_N_TRAJ,
+    AR10_ROLL_STEPS,
+    AR10_ROWS,
+    Batch,
+    Timer,
+    batched_projection,
+    fmt,
+    machine,
+    parse_args,
+    rollouts,
+    step1_restarts,
+    tips,
+    warm_up,
+    write,
+)
 
 
 def toy_policies(trials: int) -> list[str]:
@@ -63,16 +85,16 @@ def constant_path(trials: int) -> list[str]:
 
 
 def ar10(trials: int) -> tuple[list[str], str]:
-    import ar10 as A  # the AR10 experiment's settings and helpers
+    from torch_constraints.systems.ar10 import AR10Hand
 
-    hand = A.AR10Hand()
-    trains = hand.generate_many([2 * i for i in range(trials)], A.N_TRAJ, A.N_STEPS)
-    tests = hand.generate_many([2 * i + 1 for i in range(trials)], A.N_TRAJ, A.N_STEPS)
-    train, test = A.Batch(trains), A.Batch(tests)
-    groups = torch.arange(A.N_TRAJ * A.N_STEPS) // A.N_STEPS
+    hand = AR10Hand()
+    trains = hand.generate_many([2 * i for i in range(trials)], AR10_N_TRAJ, AR10_N_STEPS)
+    tests = hand.generate_many([2 * i + 1 for i in range(trials)], AR10_N_TRAJ, AR10_N_STEPS)
+    train, test = Batch(trains), Batch(tests)
+    groups = torch.arange(AR10_N_TRAJ * AR10_N_STEPS) // AR10_N_STEPS
     with Timer() as t:
-        U_ns, _, _, _, _ = A.step1_restarts(train, groups, 5)
-        m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **A.ROWS)
+        U_ns, _, _, _, _ = step1_restarts(train, groups, 5)
+        m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **AR10_ROWS)
         m.fit_policy(train.X, U_ns, policy="rbf", policy_basis=16, centres="kmeans")
     ev = tc.evaluate(m, test.X, test.U, N=test.N, pi=test.pi)
     B = trials
@@ -84,14 +106,14 @@ def ar10(trials: int) -> tuple[list[str], str]:
     for name in ("down", "up"):
         button = hand.remote.buttons[name]
         target = torch.cat([button, torch.full((3,), float("nan"), dtype=button.dtype)])
-        q_true = A.rollouts(hand, hand.projection, test.q0, button)
-        pol = control.projected_policy(A.batched_projection(m, B), hand.task, target, A.GAIN_NEW, learnt_pi)
-        q_l = control.rollout(test.q0, pol, A.ROLL_STEPS, hand.dt)
-        p_l, p_t = A.tips(hand, q_l)[:, -1], A.tips(hand, q_true)[:, -1]
+        q_true = rollouts(hand, hand.projection, test.q0, button)
+        pol = control.projected_policy(batched_projection(m, B), hand.task, target, AR10_GAIN_NEW, learnt_pi)
+        q_l = control.rollout(test.q0, pol, AR10_ROLL_STEPS, hand.dt)
+        p_l, p_t = tips(hand, q_l)[:, -1], tips(hand, q_true)[:, -1]
         gap = (p_l[:, :3] - p_t[:, :3]).norm(dim=-1)
         mid = (p_l[:, 3:] - p_t[:, 3:]).norm(dim=-1)  # the middle finger moves by pi only
         to_button = (p_l[:, :3] - button).norm(dim=-1)
-        ok = (gap <= A.CRIT).double().mean()
+        ok = (gap <= AR10_CRIT).double().mean()
         rows.append(
             f"| {name} | {gap.median() * 1e3:.4f} | {gap.max() * 1e3:.4f} | {ok:.0%} "
             f"| {to_button.median() * 1e3:.3f} | {mid.median() * 1e3:.3f} | {mid.max() * 1e3:.3f} |"
@@ -127,9 +149,11 @@ def main(argv=None) -> None:
         pol_rows = toy_policies(args.trials)
         const_rows = constant_path(args.trials)
         ar_rows, ar_info = ar10(args.ar10_trials) if args.ar10_trials > 0 else ([], "not run")
+    cmd = "python experiments/ablations/learnt_policy.py"
+    cmd += f" --trials {args.trials} --ar10-trials {args.ar10_trials}"
     text = f"""# From data alone: learnt null-space policy π̃, constant-constraint fast path
 
-Made by `python experiments/learnt_policy.py --trials {args.trials} --ar10-trials {args.ar10_trials}`
+Made by `{cmd}`
 in {total.seconds:.0f} s ({machine()}). Errors ×10⁻², mean ± s.d. (median).
 
 ## 1. Toy: π̃ learnt after steps 1–3 (`learn_constraints(X, U, policy="rbf")`, 16 RBFs)

@@ -8,20 +8,37 @@ the state (``table1.py``'s check). Stability: each fit is repeated from u~_ns ×
 (ξ standard normal, seeded) — a change at the rounding level — and the relative change of the
 trial's NPPE is reported. Writes ``experiments/results/row_ridge.md``.
 
-    python experiments/row_ridge.py [--trials 10]
+    python experiments/ablations/row_ridge.py [--trials 10]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
-from _common import Timer, fmt, g, machine, parse_args, state_dependent_data, warm_up, write
-from table2 import LABEL, N_STEPS, N_TRAJ, PAPER_NPPE_MEAN, Batch
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
+from _common import (  # noqa: E402
+    ARM_N_STEPS,
+    ARM_N_TRAJ,
+    TABLE2_LABEL,
+    TABLE2_PAPER_NPPE_MEAN,
+    Batch,
+    Timer,
+    fmt,
+    g,
+    machine,
+    parse_args,
+    state_dependent_data,
+    warm_up,
+    write,
+)
 
 RIDGES = (0.0, 1e-4, 1e-3, "auto")
 EPS = 1e-12
@@ -66,13 +83,13 @@ def main(argv=None) -> None:
     args = parse_args(ap, argv, threads=2)
     warm_up()
     arm = PlanarArm()
-    groups = torch.arange(N_TRAJ * N_STEPS) // N_STEPS
+    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
     rows = []
     with Timer() as total:
         for sel in SELECTIONS:
             ids = range(args.trials)
-            train = Batch([arm.generate(sel, N_TRAJ, N_STEPS, seed=2 * i) for i in ids])
-            test = Batch([arm.generate(sel, N_TRAJ, N_STEPS, seed=2 * i + 1) for i in ids])
+            train = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
+            test = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])
             ns = tc.learn_constraints(
                 train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups
             )
@@ -91,12 +108,13 @@ def main(argv=None) -> None:
                 change = ((e1 - e0).abs() / e0).median()
                 ok = (m0.ranks == 2).double().mean()
                 med = 100 * e0.median()
-                bound = 2 * PAPER_NPPE_MEAN[sel][0]
+                bound = 2 * TABLE2_PAPER_NPPE_MEAN[sel][0]
                 pick = picks(m0) if ridge == "auto" else "–"
                 print(f"{sel} row_ridge {lab(ridge)}: NPPE {fmt(e0)}, change {g(change)}", flush=True)
                 rows.append(
-                    f"| {LABEL[sel]} | {lab(ridge)} | {fmt(e0)} | {'✓' if med <= bound else '✗'} {bound:.3g} "
-                    f"| {ok:.0%} | {g(change)} | {g((e1 - e0).abs().max() * 100)} "
+                    f"| {TABLE2_LABEL[sel]} | {lab(ridge)} | {fmt(e0)} "
+                    f"| {'✓' if med <= bound else '✗'} {bound:.3g} | {ok:.0%} | {g(change)} "
+                    f"| {g((e1 - e0).abs().max() * 100)} "
                     f"| {secs / args.trials:.1f} | {pick} |"
                 )
         # The toy constraint that turns with the state (table1.py's check, same data).
@@ -111,6 +129,7 @@ def main(argv=None) -> None:
             print(f"state-dependent toy, row_ridge {lab(ridge)}: NPPE median {g(e.median())}, ranks {ranks}")
             toy_rows.append(f"| {lab(ridge)} | {g(e.median())} | {g(e.max())} | {ranks} | {pick} |")
         noisy_rows = noisy_toy(0.05) + noisy_toy(0.1)
+    cmd = f"python experiments/ablations/row_ridge.py --trials {args.trials}"
     text = f"""# Algorithm 2 on the planar arm: a ridge on the state-dependent rows
 
 The first {args.trials} trials of Table II per task space (`table2.py`'s data and seeds; Table II
@@ -122,7 +141,7 @@ median. "change": median over trials of |NPPE′ − NPPE| / NPPE, where NPPE′
 u~_ns × (1 + 10⁻¹² ξ) — a rounding-level change; "max Δ": the largest |NPPE′ − NPPE| (×10⁻²);
 "ridged": trials where `row_ridge="auto"` chose 1e-4 over 0 (by held-out eq. 10 of the
 state-dependent row models, on the split that picks the row model).
-Made by `python experiments/row_ridge.py --trials {args.trials}` in {total.seconds:.0f} s ({machine()}).
+Made by `{cmd}` in {total.seconds:.0f} s ({machine()}).
 
 | constraint | row_ridge | NPPE | ≤ 2× paper | correct rank | change | max Δ | s/trial (rows) | ridged |
 |---|---|---|---|---|---|---|---|---|
