@@ -25,14 +25,7 @@ BATCH_ATOL: dict[str, float] = {}
 
 #: strict xfails: (test, solver) -> (the error, what fails); a fix makes the test pass, and then
 #: the entry must go
-KNOWN_FAILURES = {
-    ("test_no_unknowns", "lbfgs"): (
-        RuntimeError,
-        "torch.optim.LBFGS on an empty parameter (K = 0) with a non-zero cost: the cost does not "
-        "depend on W, so backward() raises (learn_constraints does not solve for K = 0 in the "
-        "runs tried: a row determined by the earlier ones is not fitted)",
-    ),
-}
+KNOWN_FAILURES: dict = {}
 
 
 def iteration_cap(solver, max_iter: int) -> int:

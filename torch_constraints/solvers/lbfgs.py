@@ -40,6 +40,11 @@ def lbfgs(
     keep ``y^T s`` above torch's absolute threshold; at most ``rounds * max_iter`` iterations.
     """
     B = W0.shape[0]
+    if W0[0].numel() == 0:  # no unknowns (K = 0): nothing to optimise, the cost is what it is
+        with torch.no_grad():
+            cost = problem.cost(W0)
+        done = torch.ones(B, dtype=torch.bool, device=W0.device)
+        return W0.clone(), SolveInfo(cost, torch.zeros(B, dtype=torch.long), done, [cost])
     out = W0.clone()
     costs, iters = [], []
     history: list[list[float]] = []
