@@ -51,7 +51,7 @@ import torch_constraints as tc  # noqa: E402
 from torch_constraints import control  # noqa: E402
 from torch_constraints.ensemble import ConstraintEnsemble  # noqa: E402
 from torch_constraints.kinematics import KinematicChain  # noqa: E402
-from torch_constraints.systems.planar_arm import DEFAULT_URDF, SELECTIONS, PlanarArm  # noqa: E402
+from torch_constraints.systems.planar_arm import DEFAULT_URDF, PAPER_SELECTIONS, PlanarArm  # noqa: E402
 
 CRITERION_PI = 0.03 * REACH  # learnt pi too: "within 3 % of the reach" of the true-everything rollout
 POLICY_BASIS = 16  # RBFs of the learnt null-space policy (k-means centres)
@@ -131,7 +131,7 @@ def main(argv=None) -> None:
     member_rows, spreads = [], []
     fig, axes = plt.subplots(3, 4, figsize=(16, 12))
     with Timer() as total:
-        for i, sel in enumerate(SELECTIONS):
+        for i, sel in enumerate(PAPER_SELECTIONS):
             idx = task_index(sel)
             train = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED)
             test = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED + 1)
@@ -268,7 +268,7 @@ def ensemble_section(member_rows, spreads) -> str:
         )
     passed = {
         sel: sum(d["final"][1] <= FIG5_CRITERION for s_, _s, _r, d in member_rows if s_ == sel)
-        for sel in SELECTIONS
+        for sel in PAPER_SELECTIONS
     }
     spread_md = "; ".join(f"{FIG5_LABEL[s]} max {mx:.3f}, at the end {end:.3f}" for s, mx, end in spreads)
     return f"""
@@ -281,7 +281,7 @@ on the training data, `fig5_sensitivity.md`). `tc.learn_ensemble(X, U, members={
 learns the model with seeds 0…{ENSEMBLE - 1} (seed 0: the "learn a" model above) and
 `tc.ConstraintEnsemble` replays through the rank-1 projector nearest the members' mean
 projection (rows "{ENS}" above, form (b)). Members that pass r′ (final distance): {
-        ", ".join(f"{FIG5_LABEL[s]} {passed[s]}/{ENSEMBLE}" for s in SELECTIONS)
+        ", ".join(f"{FIG5_LABEL[s]} {passed[s]}/{ENSEMBLE}" for s in PAPER_SELECTIONS)
     }.
 
 | task space | seed | rank | r* final | r′ final | r′ max |

@@ -38,7 +38,7 @@ from _common import (
 )
 
 import torch_constraints as tc
-from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
+from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
 
 PAPER = {  # Table II, x 1e-2, mean ± s.d.: NNCE, (NPPE, NPOE) learn a, (NPPE, NPOE) learn λ
     "xz": ("0.32 ± 1.07", ("3.54 ± 2.29", "0.06 ± 0.04"), ("0.30 ± 0.44", "0.04 ± 0.04")),
@@ -136,7 +136,7 @@ def main(argv=None) -> None:
     ap.add_argument("--dt", type=float, default=None, help="Euler step (default: PlanarArm's)")
     ap.add_argument("--out", default="table2.md")
     ap.add_argument("--cache", type=Path, default=None, help="folder of finished batches (resume, split)")
-    ap.add_argument("--selections", nargs="+", choices=SELECTIONS, default=None, help="only these")
+    ap.add_argument("--selections", nargs="+", choices=PAPER_SELECTIONS, default=None, help="only these")
     args = parse_args(ap, argv, threads=1)
     warm_up()
     arm = PlanarArm() if args.dt is None else PlanarArm(dt=args.dt)
@@ -150,7 +150,7 @@ def main(argv=None) -> None:
         return
     rows, checks, total = [], [], 0.0
     per_trial = {}
-    for sel in SELECTIONS:
+    for sel in PAPER_SELECTIONS:
         res, sec = run(arm, sel, range(args.trials), args.batch, cache)
         total += sum(sec.values())
         per_trial[sel] = {k: v / args.trials for k, v in sec.items()}

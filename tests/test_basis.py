@@ -171,8 +171,9 @@ def test_buffers_in_state_dict_and_follow_to():
     X = _data(1, 40, 2, seed=7)
     basis = RBFBasis.fit(X, 16)
     sd = basis.state_dict()
-    assert set(sd) == {"centres", "width"}
+    assert set(sd) == {"centres", "width", "scale"}
     assert torch.equal(sd["centres"], basis.centres) and torch.equal(sd["width"], basis.width)
+    assert torch.equal(sd["scale"], basis.scale)
     assert list(basis.parameters()) == []  # not trainable parameters
     c64 = basis.centres.clone()
     basis = basis.to(torch.float32)

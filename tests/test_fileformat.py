@@ -293,7 +293,7 @@ def test_saved_file_carries_format_version(tmp_path, small_model):
     model.save(p)
     raw = torch.load(p, weights_only=True)
     assert (
-        raw["format"] == "torch_constraints.LearnedConstraints" and raw["version"] == tc.FORMAT_VERSION == 1
+        raw["format"] == "torch_constraints.LearnedConstraints" and raw["version"] == tc.FORMAT_VERSION == 2
     )
 
 

@@ -15,13 +15,17 @@ from torch_constraints.systems import toy
 
 def test_refit_is_logged(limit_cycle_data, tmp_path):
     train, _ = limit_cycle_data
-    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="refit", refine="eq10")
+    model = tc.learn_constraints(
+        train.X, train.U, log_dir=tmp_path, run_name="refit", refine="eq10", method="paper"
+    )
     ea = events(model.run_dir)
     assert ea.Scalars("refine/refitted")[0].value == int(model.train_info.refined[0]) == 1
     plain = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="plain")
     assert "refine/refitted" not in events(plain.run_dir).Tags()["scalars"]
     two = toy.generate("limit_cycle", 150, trials=2, seed=4)
-    models = tc.learn_constraints(two.X, two.U, log_dir=tmp_path, run_name="two", refine="eq10")
+    models = tc.learn_constraints(
+        two.X, two.U, log_dir=tmp_path, run_name="two", refine="eq10", method="paper"
+    )
     ea = events(models.run_dir)
     for b in range(2):
         assert ea.Scalars(f"problem{b}/refine/refitted")[0].value == int(models.train_info.refined[b])
@@ -30,7 +34,7 @@ def test_refit_is_logged(limit_cycle_data, tmp_path):
 
 def test_logged_tags_and_eq10_match_the_trainer(limit_cycle_data, tmp_path):
     train, _ = limit_cycle_data
-    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="toy")
+    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="toy", method="paper")
     assert model.run_dir == os.fspath(tmp_path / "toy")
     ea = events(model.run_dir)
     scalars = set(ea.Tags()["scalars"])
@@ -85,7 +89,9 @@ def test_solves_on_some_problems_are_logged_under_those_problems(tmp_path):
     d = toy.generate("linear", 100, trials=2, seed=3)
     U = d.U.clone()
     U[1] = d.pi[1]  # no task part
-    models = tc.learn_constraints(d.X, U, log_dir=tmp_path, run_name="mixed_ranks", row_model="constant")
+    models = tc.learn_constraints(
+        d.X, U, log_dir=tmp_path, run_name="mixed_ranks", row_model="constant", method="paper"
+    )
     assert models.ranks.tolist() == [1, 0]
     scalars = set(events(models.run_dir).Tags()["scalars"])
     refine = {t.split("/")[0] for t in scalars if "/refine_eq10/" in t}

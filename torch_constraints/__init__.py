@@ -15,13 +15,14 @@ from .io import read_recording
 from .metrics import ncpe, nnce, npoe, nppe, nupe
 from .model import LearnedConstraints
 from .spherical import angles_to_unit, unit_to_angles
-from .trainer import Trainer, TrainInfo
+from .trainer import AmbiguousRankWarning, Trainer, TrainInfo
 
 __all__ = [
     "ConstraintEnsemble",
     "FORMAT_VERSION",
     "LearnedConstraints",
     "RBFBasis",
+    "AmbiguousRankWarning",
     "Trainer",
     "TrainInfo",
     "angles_to_unit",

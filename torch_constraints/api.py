@@ -90,8 +90,11 @@ def learn_constraints(
             eq. (10) minimised jointly over ``u~_ns`` (same number of RBFs; width and placement
             by leave-one-out eq. 10) and ``A~``, in closed form, at the rank step 3 chose
             (design notes, "Joint refit (refine='eq10')"); ``model.train_info.refined`` says
-            which problems were refitted.
-        **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options.
+            which problems were refitted. An option of ``method="paper"``.
+        **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options, among
+            them ``method``: ``"paper"`` (default: the paper's steps as written) or ``"joint"``
+            (constant constraints of any null-space dimension, ``u~_ns`` and the rank in closed
+            form, a warning when the data do not decide the rank).
 
     Returns:
         a :class:`LearnedConstraints`.

@@ -118,6 +118,25 @@ def kmeans_centres(X: Tensor, M: int, seed: int = 0, iters: int = 50) -> Tensor:
     return C
 
 
+#: a state column narrower than the widest by more than this factor is rescaled (other units)
+UNIT_RATIO = 8.0
+
+
+def state_scale(X: Tensor) -> Tensor:
+    """Per-column divisors ``(B, P)`` of states ``X (B, N, P)``: the power of two nearest each
+    column's spread (max - min) relative to the widest column's, for columns more than
+    :data:`UNIT_RATIO` narrower than the widest (a column in millimetres beside others in
+    metres, radians beside degrees); 1 for the others and for constant columns. Dividing by a
+    power of two is exact in floating point, and data of comparable ranges are used as given
+    (the isotropic RBFs of the paper)."""
+    spread = X.amax(-2) - X.amin(-2)
+    ref = spread.amax(-1, keepdim=True)
+    ok = (spread > 0) & (ref > 0) & torch.isfinite(spread)
+    ratio = torch.where(ok, spread / torch.where(ref > 0, ref, 1), torch.ones_like(spread))
+    e = torch.where(ratio < 1 / UNIT_RATIO, torch.round(torch.log2(ratio)), torch.zeros_like(ratio))
+    return torch.exp2(e)
+
+
 def mean_centre_distance(C: Tensor) -> Tensor:
     """Mean distance between distinct centres, ``(B, M, P) -> (B,)``."""
     M = C.shape[-2]
@@ -147,10 +166,20 @@ class RBFBasis(nn.Module):
     centres: Tensor
     width: Tensor
 
-    def __init__(self, centres: Tensor, width: Tensor):
+    def __init__(self, centres: Tensor, width: Tensor, scale: Tensor | None = None):
         super().__init__()
         self.register_buffer("centres", centres)
         self.register_buffer("width", width)
+        if scale is None:
+            scale = centres.new_ones(centres.shape[0], centres.shape[-1])
+        self.register_buffer("scale", scale)
+
+    def scaled(self, X: Tensor) -> Tensor:
+        """``X (B, N, P)`` in the basis's coordinates: each column divided by its ``scale``
+        (a power of two, so exact; ``X`` itself where every scale is 1)."""
+        if bool((self.scale == 1).all()):
+            return X
+        return X / self.scale[:, None, :]
 
     @property
     def num_basis(self) -> int:
@@ -169,7 +198,9 @@ class RBFBasis(nn.Module):
 
         ``centres="auto"`` takes a grid when ``P <= 2`` and ``M`` is a perfect power, k-means
         otherwise; ``"cells"`` is the grid of cell midpoints (see :func:`grid_centres`). The
-        width is ``width_scale`` times the mean distance between centres (§IV).
+        width is ``width_scale`` times the mean distance between centres (§IV), measured after
+        each state column is divided by its :func:`state_scale` (columns in different units
+        weigh alike).
         """
         check_choice("centres", centres, CENTRES)
         P = X.shape[-1]
@@ -180,32 +211,57 @@ class RBFBasis(nn.Module):
         kind = centres
         if kind == "auto":
             kind = "grid" if (P <= 2 and is_power) else "kmeans"
-        span = (X.amax(-2) - X.amin(-2)).amax(-1)
-        unit = length_unit(torch.where(span > 0, span, X.abs().amax((-1, -2))))[:, None, None]
-        Z = X / unit  # k-means and the width in units where squares are representable
+        scale = state_scale(X)
+        Xs = X if bool((scale == 1).all()) else X / scale[:, None, :]
+        span = (Xs.amax(-2) - Xs.amin(-2)).amax(-1)
+        unit = length_unit(torch.where(span > 0, span, Xs.abs().amax((-1, -2))))[:, None, None]
+        Z = Xs / unit  # k-means and the width in units where squares are representable
         if kind in ("grid", "cells"):
             C = grid_centres(Z, M, cells=kind == "cells")
         else:
             C = kmeans_centres(Z, M, seed=seed)
         width = mean_centre_distance(C) * width_scale
         width = torch.where(width > 0, width, torch.ones_like(width))
-        return cls(C * unit, width * unit[:, 0, 0])
+        C = C * unit
+        if not bool((scale == 1).all()):
+            C = C * scale[:, None, :]
+        return cls(C, width * unit[:, 0, 0], scale)
 
     def select(self, idx: Tensor | slice) -> RBFBasis:
         """The problems ``idx`` of the batch (copies)."""
-        return RBFBasis(self.centres[idx].clone(), self.width[idx].clone())
+        return RBFBasis(self.centres[idx].clone(), self.width[idx].clone(), self.scale[idx].clone())
 
     @staticmethod
     def cat(bases: Sequence[RBFBasis]) -> RBFBasis:
         """The batches of ``bases`` (all with the same ``M``) joined, in order."""
-        return RBFBasis(torch.cat([b.centres for b in bases]), torch.cat([b.width for b in bases]))
+        return RBFBasis(
+            torch.cat([b.centres for b in bases]),
+            torch.cat([b.width for b in bases]),
+            torch.cat([b.scale for b in bases]),
+        )
+
+    def padded(self, M: int) -> RBFBasis:
+        """The same features with ``M`` basis functions: added centres lie so far from the
+        data (``10^4`` widths beyond every centre) that their kernels underflow to zero, so
+        the features of the others are unchanged (lets bases of different sizes share a
+        batch; their weights are zero)."""
+        extra = M - self.num_basis
+        if extra <= 0:
+            return self
+        far = self.centres.abs().amax((-1, -2)) + 1e4 * self.width * self.scale.amax(-1)
+        c = far[:, None, None].expand(-1, extra, self.centres.shape[-1])
+        return RBFBasis(torch.cat([self.centres, c], 1), self.width, self.scale)
+
+    def with_width(self, width: Tensor) -> RBFBasis:
+        """The same centres and scales with other widths ``(B,)``."""
+        return RBFBasis(self.centres, width, self.scale)
 
     def forward(self, X: Tensor) -> Tensor:
         """Features ``(B, N, M)`` of states ``X (B, N, P)``; rows sum to one."""
         if self.num_basis == 1:
             return X.new_ones(*X.shape[:-1], 1)
         unit = length_unit(self.width)[:, None, None]
-        d2 = torch.cdist(X / unit, self.centres / unit).square()  # (B, N, M)
+        d2 = torch.cdist(self.scaled(X) / unit, self.scaled(self.centres) / unit).square()  # (B, N, M)
         beta = normalised_gaussians(d2, self.width, unit)
         bad = ~torch.isfinite(beta).all(-1)
         if bool(bad.any()):  # so far away that d2 overflowed for every centre
@@ -218,7 +274,7 @@ class RBFBasis(nn.Module):
         """Features of points ``x (K, P)`` of problems ``b (K,)`` whose squared distances
         overflow: softmax logits relative to the nearest centre,
         ``-(d_m - d_min)(d_m + d_min) / (2 sigma^2)``, from overflow-free distances."""
-        diff = x[:, None, :] - self.centres[b]  # (K, M, P)
+        diff = (x[:, None, :] - self.centres[b]) / self.scale[b][:, None, :]  # (K, M, P), scaled
         big = diff.abs().amax(-1, keepdim=True)
         d = big[..., 0] * torch.where(big > 0, diff / big, torch.zeros_like(diff)).square().sum(-1).sqrt()
         d_min = d.amin(-1, keepdim=True)

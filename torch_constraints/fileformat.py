@@ -27,7 +27,9 @@ from .policy import MLPPolicy, RBFPolicy
 
 __all__ = ["FORMAT_VERSION", "save", "load", "state"]
 
-FORMAT_VERSION = 1
+#: version 2 adds each basis's per-column state scale; version 1 files (no scale) still load
+FORMAT_VERSION = 2
+_READABLE = (1, 2)
 _FORMAT_NAME = "torch_constraints.LearnedConstraints"
 
 
@@ -39,6 +41,7 @@ def state(model: LearnedConstraints) -> dict:
         ns = {
             "centres": ns_model.basis.centres,
             "width": ns_model.basis.width,
+            "state_scale": ns_model.basis.scale,
             "weight": ns_model.weight.detach(),
             "scale": ns_model.scale,
         }
@@ -52,6 +55,7 @@ def state(model: LearnedConstraints) -> dict:
         "cm": {
             "centres": cm.basis.centres,
             "width": cm.basis.width,
+            "state_scale": cm.basis.scale,
             "weights": [w.detach() for w in cm.weights],
             "active": cm.active,
             "row_dim": cm.row_dim,
@@ -92,6 +96,7 @@ def _policy_state(policy) -> dict | None:
             "kind": "rbf",
             "centres": b.centres,
             "width": b.width,
+            "state_scale": b.scale,
             "weight": policy.weight.detach(),
         }
     params = {k: v.detach() for k, v in policy.w.items()}
@@ -102,7 +107,7 @@ def _policy_from_state(st: dict | None):
     if st is None:
         return None
     if st["kind"] == "rbf":
-        return RBFPolicy(RBFBasis(st["centres"], st["width"]), st["weight"])
+        return RBFPolicy(RBFBasis(st["centres"], st["width"], st.get("state_scale")), st["weight"])
     if st["kind"] == "mlp":
         return MLPPolicy(dict(st["params"]), st["mean"], st["std"])
     raise KeyError("policy kind")
@@ -139,10 +144,8 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
     if not isinstance(state, dict) or state.get("format") != _FORMAT_NAME:
         raise ValueError(f"{path} is not a torch_constraints model file")
     version = state.get("version")
-    if not isinstance(version, int) or version != FORMAT_VERSION:
-        raise ValueError(
-            f"{path} has format version {version!r}; this library reads version {FORMAT_VERSION}"
-        )
+    if not isinstance(version, int) or version not in _READABLE:
+        raise ValueError(f"{path} has format version {version!r}; this library reads versions {_READABLE}")
     digest = state.pop("sha256", None)
     if not isinstance(digest, str):
         raise ValueError(f"{path} has no checksum: not written by LearnedConstraints.save()")
@@ -226,6 +229,8 @@ def _check_shapes(state: dict) -> None:
     if type(R) is not int or R < 1:  # save() writes a plain int
         raise ValueError(f"row_dim must be a positive int, got {R!r}")
     parts = [("constraint width", c["width"], (B,)), ("active", c["active"], (B, len(c["weights"])))]
+    if state["version"] >= 2:
+        parts.append(("constraint state scale", c["state_scale"], (B, P)))
     parts += [(f"row {s} weights", W, (B, M, R - 1)) for s, W in enumerate(c["weights"])]
     if n is not None:
         W = n["weight"]
@@ -234,6 +239,8 @@ def _check_shapes(state: dict) -> None:
         M_ns, Q = W.shape[1], W.shape[2] if state["has_features"] else R
         parts += [("u_ns weights", W, (B, M_ns, Q)), ("u_ns centres", n["centres"], (B, M_ns, P))]
         parts += [("u_ns width", n["width"], (B,)), ("u_ns scale", n["scale"], (B,))]
+        if state["version"] >= 2:
+            parts.append(("u_ns state scale", n["state_scale"], (B, P)))
     for name, t, want in parts:
         if not isinstance(t, Tensor) or tuple(t.shape) != want:
             raise ValueError(f"{name} must have shape {want}, got {shape(t)}")
@@ -249,7 +256,7 @@ def _from_state(state: dict, features: Callable | None) -> LearnedConstraints:
     feats = wrap_features(features, batched) if state["has_features"] else None
     _check_shapes(state)
     cm = ConstraintModel(
-        RBFBasis(c["centres"], c["width"]),
+        RBFBasis(c["centres"], c["width"], c.get("state_scale")),
         list(c["weights"]),
         c["active"],
         int(c["row_dim"]),
@@ -258,7 +265,9 @@ def _from_state(state: dict, features: Callable | None) -> LearnedConstraints:
     ns = None
     if state["ns"] is not None:
         n = state["ns"]
-        ns = NullSpaceComponent(RBFBasis(n["centres"], n["width"]), n["weight"], n["scale"])
+        ns = NullSpaceComponent(
+            RBFBasis(n["centres"], n["width"], n.get("state_scale")), n["weight"], n["scale"]
+        )
     policy = _policy_from_state(state.get("policy"))
     return LearnedConstraints(ns, cm, batched, config, state["eq10"], state["ns_cost"], features, policy)
 

@@ -49,10 +49,12 @@ class NullSpaceComponent(nn.Module):
 
     @staticmethod
     def cat(models: Sequence[NullSpaceComponent]) -> NullSpaceComponent:
-        """The batches of ``models`` joined, in order."""
+        """The batches of ``models`` joined, in order (bases of fewer functions padded,
+        :meth:`RBFBasis.padded`, with zero weights)."""
+        M = max(m.basis.num_basis for m in models)
         return NullSpaceComponent(
-            RBFBasis.cat([m.basis for m in models]),
-            torch.cat([m.weight.detach() for m in models]),
+            RBFBasis.cat([m.basis.padded(M) for m in models]),
+            torch.cat([pad_rows(m.weight.detach(), M) for m in models]),
             torch.cat([m.scale for m in models]),
         )
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -18,6 +19,7 @@ from torch import Tensor
 
 from .basis import RBFBasis
 from .choices import CENTRES, OBJECTIVES, REFINES, check_choice
+from .learn.constant import ConstantFit, ConstantRows
 from .learn.parallel import Fit, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
 from .learn.record import Recorder, TrainInfo
@@ -28,9 +30,15 @@ from .learn.selection import RowSelection, merge
 from .learn.splits import selection_points
 from .learn.step1 import Step1, normalise
 from .models import ConstraintModel, NullSpaceComponent
+from .objectives import eq10
 from .solvers import Solver, make_solver
+from .spherical import unit_to_angles
 
-__all__ = ["Trainer", "TrainInfo", "Fit"]
+__all__ = ["Trainer", "TrainInfo", "Fit", "AmbiguousRankWarning"]
+
+
+class AmbiguousRankWarning(UserWarning):
+    """The data do not clearly decide the rank of a problem (``train_info.ambiguous``)."""
 
 
 def _positive_int_or(name: str, value, other: str | None) -> None:
@@ -41,6 +49,9 @@ def _positive_int_or(name: str, value, other: str | None) -> None:
         raise ValueError(f"{name} must be a positive int{alt}, got {value!r}")
 
 
+METHODS = ("joint", "paper")
+
+
 @dataclass(frozen=True)
 class _Stages:
     """The stage objects of one fit, made from the trainer's options."""
@@ -49,6 +60,7 @@ class _Stages:
     growth: RankGrowth
     selection: RowSelection
     refit: JointRefit
+    constant: ConstantRows
 
 
 class Trainer:
@@ -116,6 +128,13 @@ class Trainer:
             :data:`~torch_constraints.learn.parallel.SPLIT_MIN_PROBLEMS` problems per thread,
             else ``1``. Torch's thread count is lowered for the call and restored after (design
             notes, "Threads: splitting a batch").
+        method: ``"paper"`` (default: the steps above as written) or ``"joint"``.
+            ``"joint"``: the paper's fit, then every Algorithm-2 problem whose rows came out
+            constant (or whose rank is above the closed form's clear reading) refitted by
+            :class:`~torch_constraints.learn.constant.ConstantRows` — ``u_ns``, the constant
+            rows and the rank jointly in closed form, right for null spaces of any dimension;
+            an :class:`AmbiguousRankWarning` when the data do not clearly decide the rank
+            (design notes, "Null spaces of any dimension (method='joint')").
         refine: ``"none"`` (default: Algorithm 2 as written) or ``"eq10"``: after the rank is
             chosen, every problem whose kept rows are all constant (Alg. 2, ``u_ns`` learnt by
             step 1, rank between 1 and ``Q - 1``) is refitted by minimising eq. (10) jointly
@@ -155,7 +174,18 @@ class Trainer:
         trace: bool = False,
         workers: int | str = "auto",
         refine: str = "none",
+        method: str = "paper",
     ):
+        check_choice("method", method, METHODS)
+        if method == "joint" and row_ridge == "auto":
+            raise ValueError(
+                "row_ridge='auto' is a selection of method='paper'; give a number with method='joint'"
+            )
+        if method == "joint" and refine != "none":
+            raise ValueError(
+                "refine='eq10' is an option of method='paper': the joint method's constant rows are "
+                "the joint eq. (10) minimum already"
+            )
         check_choice("centres", centres, CENTRES)
         check_choice("objective", objective, OBJECTIVES)
         check_choice("row_model", row_model, ("auto", *(m.label for m in RowModel)))
@@ -200,6 +230,7 @@ class Trainer:
         self.trace = trace
         self.workers = workers
         self.refine = refine
+        self.method = method
 
     def _stages(self) -> _Stages:
         solver = make_solver(self.solver)
@@ -231,6 +262,7 @@ class Trainer:
                 self.seed,
             ),
             JointRefit(self.centres, self.seed),
+            ConstantRows(self.centres, self.seed),
         )
 
     def fit(
@@ -257,12 +289,14 @@ class Trainer:
             else:
                 M_ns = int(self.ns_basis)
         n = n_workers(self.workers, X)
+        # a given u_ns removes eq. (6)'s ambiguity, the joint method's reason: the paper's rows
+        fit = self._fit_joint if self.method == "joint" and U_ns is None else self._fit
         if n == 1:
-            return self._fit(stages, X, U, Phi, features, U_ns, M_ns, self.progress)
+            return _warn_ambiguous(fit(stages, X, U, Phi, features, U_ns, M_ns, self.progress))
         pick = lambda t, idx: None if t is None else t[idx]  # noqa: E731
 
         def part(i: int, idx: Tensor) -> Fit:  # only the first part shows progress bars
-            return self._fit(
+            return fit(
                 stages,
                 X[idx],
                 U[idx],
@@ -273,7 +307,7 @@ class Trainer:
                 self.progress and i == 0,
             )
 
-        return run_split(part, X.shape[0], n, X.device)
+        return _warn_ambiguous(run_split(part, X.shape[0], n, X.device))
 
     def _max_rank(self, R: int, Q: int) -> int:
         S_max = self.max_rank if self.max_rank is not None else min(R, Q)
@@ -376,3 +410,110 @@ class Trainer:
                 )
             info.refined = refined
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
+
+    # ------------------------------------------------------------------ method="joint"
+    def _fit_joint(self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, progress: bool) -> Fit:
+        """:meth:`fit` of ``method="joint"`` for one part of the batch: the paper's fit, then
+        every Algorithm-2 problem whose kept rows are all constant (rank 0 included), or whose
+        rank is above the closed form's clear reading, refitted by
+        :class:`~torch_constraints.learn.constant.ConstantRows`: ``u_ns``, the rows and the
+        rank jointly in closed form, the rank read off the predictability spectrum. Why: eq. (6)
+        determines ``u_ns`` only for a one-dimensional null space (design notes, "Null spaces
+        of any dimension")."""
+        fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, progress)
+        info = fit.info
+        B, N, Q = U.shape
+        info.method = "joint"
+        info.predictability = U.new_full((B, Q), math.nan)
+        info.ambiguous = torch.zeros(B, dtype=torch.bool, device=U.device)
+        if Phi is not None or fit.ns is None:
+            return fit
+        Un, scale = normalise(U)
+        sub = selection_points(N, self.select_points, self.seed, self.groups, U.device)
+        cf = stages.constant.fit(X, Un, self.groups, self._max_rank(Q, Q), sub=sub)
+        # the closed form replaces constant rows, and state-dependent ones where it clearly
+        # reads fewer task dimensions, but some (the paper's rows then took null motion for a
+        # task; a reading of none can be a state-dependent task of small motion)
+        fewer = ~cf.ambiguous & (cf.rank >= 1) & (cf.rank < fit.constraint.active.sum(1))
+        todo = (info.row_kind == 0).all(1) | fewer  # all() of no rows is True
+        if not bool(todo.any()):
+            return fit
+        cns = NullSpaceComponent(cf.basis, cf.W, scale)
+        ns_model = cns if bool(todo.all()) else _where_ns(todo, cns, fit.ns)
+        Uc = cf.basis(X) @ cf.W
+        Uns = torch.where(todo[:, None, None], Uc, fit.U_ns / scale[:, None, None])
+        cmodel = _merge_constant_rows(fit.constraint, cf, todo)
+        n_keep = len(cmodel.weights)
+        row_kind = torch.zeros(B, n_keep, dtype=info.row_kind.dtype, device=U.device)
+        row_kind[:, : info.row_kind.shape[1]] = info.row_kind
+        eq10_c = _closed_form_eq10(cf, Uc, Un, info.eq10.shape[1] - 1)
+        info.eq10 = torch.where(todo[:, None], eq10_c, info.eq10)
+        cost = NullSpaceResidual(Un)(Uc, slice(None)).square().sum((-1, -2))
+        info.ns_cost = torch.where(todo, cost, info.ns_cost)
+        info.row_kind = row_kind
+        info.predictability = torch.where(todo[:, None], cf.rho, info.predictability)
+        info.ambiguous = todo & cf.ambiguous
+        return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
+
+
+def _warn_ambiguous(fit: Fit) -> Fit:
+    """One warning naming the problems whose rank the data do not clearly decide."""
+    amb = fit.info.ambiguous
+    if amb is not None and bool(amb.any()):
+        idx = amb.nonzero().squeeze(1).tolist()
+        shown = ", ".join(map(str, idx[:10])) + (", ..." if len(idx) > 10 else "")
+        warnings.warn(
+            f"the data do not clearly decide the rank of {len(idx)} of {len(amb)} problem(s) "
+            f"({shown}): the predictability spectrum has no clear gap "
+            "(train_info.predictability); the rank returned is the most likely one. More data, "
+            "or more varied task targets, would decide it.",
+            AmbiguousRankWarning,
+            stacklevel=4,
+        )
+    return fit
+
+
+def _merge_constant_rows(cm: ConstraintModel, cf: ConstantFit, take: Tensor) -> ConstraintModel:
+    """``cm`` with the closed form's rows (constant angles over the ``M`` RBFs, which sum to
+    one) and rank where ``take``."""
+    B, Q, _ = cf.rows.shape
+    M = cm.basis.num_basis if cm.basis is not None else 1
+    n_old = len(cm.weights)
+    n = max(n_old, int(torch.where(take, cf.rank, 0).max()))
+    t = take[:, None, None]
+    weights = []
+    for s in range(n):
+        new = unit_to_angles(cf.rows[:, s])[:, None, :].expand(B, M, Q - 1)
+        old = cm.weights[s].detach() if s < n_old else torch.zeros_like(new)
+        weights.append(torch.where(t, new, old).contiguous())
+    active = torch.zeros(B, n, dtype=torch.bool, device=take.device)
+    active[:, :n_old] = cm.active
+    active = torch.where(take[:, None], torch.arange(n, device=take.device)[None] < cf.rank[:, None], active)
+    return ConstraintModel(cm.basis, weights, active.contiguous(), cm.row_dim, cm.features)
+
+
+def _closed_form_eq10(cf: ConstantFit, Uc: Tensor, Un: Tensor, S_max: int) -> Tensor:
+    """Eq. (10) ``(B, S_max + 1)`` of the closed form's ``u_ns`` with its first ``0..S_max``
+    task rows (normalised units)."""
+    eye = torch.eye(Un.shape[-1], dtype=Un.dtype, device=Un.device)
+    out = []
+    for s in range(S_max + 1):
+        rows = cf.rows[:, :s]
+        Nm = (eye - rows.transpose(1, 2) @ rows)[:, None]
+        out.append(eq10(Uc, Un - Uc, Nm))
+    return torch.stack(out, 1)
+
+
+def _where_ns(take: Tensor, a: NullSpaceComponent, b: NullSpaceComponent) -> NullSpaceComponent:
+    """Per problem ``a`` where ``take`` else ``b`` (bases padded to one size)."""
+    M = max(a.basis.num_basis, b.basis.num_basis)
+    ba, bb = a.basis.padded(M), b.basis.padded(M)
+    pad = lambda w: torch.cat([w, w.new_zeros(w.shape[0], M - w.shape[1], w.shape[2])], 1)  # noqa: E731
+    t = take[:, None, None]
+    basis = RBFBasis(
+        torch.where(t, ba.centres, bb.centres),
+        torch.where(take, ba.width, bb.width),
+        torch.where(take[:, None], ba.scale, bb.scale),
+    )
+    weight = torch.where(t, pad(a.weight.detach()), pad(b.weight.detach()))
+    return NullSpaceComponent(basis, weight, a.scale)

@@ -21,7 +21,7 @@ import torch
 import torch_constraints as tc
 from torch_constraints import control
 from torch_constraints.objectives import eq10
-from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
+from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
 from _common import (  # noqa: E402
@@ -58,7 +58,7 @@ def main(argv=None) -> None:
     arm = PlanarArm()
     rows, flips = [], []
     with Timer() as total:
-        for sel in SELECTIONS:
+        for sel in PAPER_SELECTIONS:
             train = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED)
             test = arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=FIG5_SEED + 1)
             targets = rollout_targets(sel, train)

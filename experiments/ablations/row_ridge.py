@@ -21,7 +21,7 @@ import torch
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
-from torch_constraints.systems.planar_arm import SELECTIONS, PlanarArm
+from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
 from _common import (  # noqa: E402
@@ -86,7 +86,7 @@ def main(argv=None) -> None:
     groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
     rows = []
     with Timer() as total:
-        for sel in SELECTIONS:
+        for sel in PAPER_SELECTIONS:
             ids = range(args.trials)
             train = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
             test = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])

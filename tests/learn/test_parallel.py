@@ -24,7 +24,7 @@ def _same_fit(a, b, X):
 @pytest.mark.parametrize(
     "options",
     [
-        {"row_ridge": "auto"},  # both row ridges grown, per-problem row models
+        {"row_ridge": "auto", "method": "paper"},  # both row ridges grown, per-problem row models
         {"ns_basis": "auto", "objective": "eq10"},  # one basis size for the whole batch
         {"features": "phi"},  # Alg. 1 on the arm
         {"null_space_component": "true"},  # step 1 skipped
@@ -81,7 +81,7 @@ def test_batch_split_errors_and_worker_count(monkeypatch):
 
     monkeypatch.setattr(trainer_module.Trainer, "_fit", fail_on_last)
     with pytest.raises(FloatingPointError, match="boom"):
-        tc.learn_constraints(tr.X[:3], tr.U[:3], workers=3)
+        tc.learn_constraints(tr.X[:3], tr.U[:3], workers=3, method="paper")
     assert torch.get_num_threads() == threads
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import torch_constraints as tc
-from torch_constraints.learn.refine import loo_residuals
+from torch_constraints.learn.predict import loo_residuals
 from torch_constraints.systems import toy
 
 DT = torch.float64
@@ -40,8 +40,8 @@ def test_leave_out_residuals_equal_refits(grouped):
 def sinusoid():
     train = toy.generate("sinusoidal", 150, trials=6, seed=2)
     test = toy.generate("sinusoidal", 150, trials=6, seed=1002, theta=train.theta)
-    plain = tc.learn_constraints(train.X, train.U)
-    refined = tc.learn_constraints(train.X, train.U, refine="eq10")
+    plain = tc.learn_constraints(train.X, train.U, method="paper")
+    refined = tc.learn_constraints(train.X, train.U, refine="eq10", method="paper")
     return train, test, plain, refined
 
 
@@ -99,16 +99,16 @@ def test_refine_leaves_other_models_alone():
         (lin, dict(null_space_component=lin.u_ns)),
     ]
     for d, kw in cases:
-        a = tc.learn_constraints(d.X, d.U, **kw)
-        b = tc.learn_constraints(d.X, d.U, refine="eq10", **kw)
+        a = tc.learn_constraints(d.X, d.U, method="paper", **kw)
+        b = tc.learn_constraints(d.X, d.U, refine="eq10", method="paper", **kw)
         assert not bool(b.train_info.refined.any())
         assert torch.equal(a.projection(d.X), b.projection(d.X))
 
 
 def test_refine_split_over_threads_equals_one_solve(sinusoid):
     train = sinusoid[0]
-    one = tc.learn_constraints(train.X[:4], train.U[:4], refine="eq10", workers=1)
-    two = tc.learn_constraints(train.X[:4], train.U[:4], refine="eq10", workers=2)
+    one = tc.learn_constraints(train.X[:4], train.U[:4], refine="eq10", method="paper", workers=1)
+    two = tc.learn_constraints(train.X[:4], train.U[:4], refine="eq10", method="paper", workers=2)
     assert torch.equal(one.projection(train.X[:4]), two.projection(train.X[:4]))
     assert torch.equal(one.null_space_component(train.X[:4]), two.null_space_component(train.X[:4]))
     assert torch.equal(one.train_info.refined, two.train_info.refined)
@@ -137,7 +137,7 @@ def test_refine_with_groups_and_float32(sinusoid):
     groups = torch.arange(150) // 10
     e_ref = tc.nppe(test.N[:3], ref.projection(test.X)[:3], test.pi[:3], test.U[:3])
     for kw in (dict(groups=groups), dict(dtype=torch.float32)):
-        m = tc.learn_constraints(X, U, refine="eq10", **kw)
+        m = tc.learn_constraints(X, U, refine="eq10", method="paper", **kw)
         assert bool(m.train_info.refined[m.ranks == 1].all())
         Xt = test.X[:3].to(kw.get("dtype", DT))
         e = tc.nppe(test.N[:3], m.projection(Xt).double(), test.pi[:3], test.U[:3])

@@ -14,7 +14,7 @@ from torch_constraints.systems.planar_arm import (
     true_projection,
 )
 
-SEL_IDX = {"xz": [0, 1], "xpsi": [0, 2], "zpsi": [1, 2]}
+SEL_IDX = {"xz": [0, 1], "xpsi": [0, 2], "zpsi": [1, 2], "x": [0]}  # "x": beyond the paper
 
 
 @pytest.fixture(scope="module")
@@ -40,11 +40,11 @@ def test_selections_are_the_papers():
 
 
 def test_shapes_and_bookkeeping(arm, data):
-    M = 50 * 50
+    M, S = 50 * 50, len(SEL_IDX[data.selection])
     assert len(data) == M
     for key, shape in [
-        ("X", (M, 3)), ("U", (M, 3)), ("A", (M, 2, 3)), ("N", (M, 3, 3)), ("pi", (M, 3)),
-        ("u_ns", (M, 3)), ("u_ts", (M, 3)), ("b", (M, 2)), ("r", (M, 3)),
+        ("X", (M, 3)), ("U", (M, 3)), ("A", (M, S, 3)), ("N", (M, 3, 3)), ("pi", (M, 3)),
+        ("u_ns", (M, 3)), ("u_ts", (M, 3)), ("b", (M, S)), ("r", (M, 3)),
         ("r_target", (50, 3)), ("q_traj", (50, 51, 3)),
     ]:  # fmt: skip
         t = getattr(data, key)
@@ -98,7 +98,9 @@ def test_projector_properties(data):
     assert (N - N.transpose(1, 2)).abs().max() < 1e-12  # symmetric
     assert (N @ N - N).abs().max() < 1e-12  # idempotent
     ev = torch.linalg.eigvalsh(N)  # rank 1: eigenvalues (0, 0, 1)
-    assert torch.allclose(ev, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64), atol=1e-10)
+    S = len(SEL_IDX[data.selection])  # eigenvalues: 0 on the row space, 1 on the null space
+    want = torch.tensor([0.0] * S + [1.0] * (3 - S), dtype=torch.float64)
+    assert torch.allclose(ev, want.expand_as(ev), atol=1e-10)
     assert (data.A @ N).abs().max() < 1e-12  # N projects onto the null space of A
 
 
@@ -106,9 +108,11 @@ def test_trajectories_approach_targets(arm, data):
     idx = SEL_IDX[data.selection]
     r = arm.chain.planar_pose(data.q_traj.reshape(-1, 3)).reshape(50, 51, 3)[..., idx]
     err = (r - data.r_target[:, None, idx]).norm(dim=-1)  # (n_traj, n_steps + 1)
-    # A u = b gives err_{t+1} ~ (1 - gain dt) err_t = 0.95 err_t: after 50 steps ~7.7 %.
-    assert (err[:, -1] < 0.1 * err[:, 0]).all()
-    assert (err[:, 10] < 0.65 * err[:, 0]).all()
+    # A u = b gives err_{t+1} ~ (1 - gain dt) err_t = 0.95 err_t: after 50 steps ~7.7 %, plus
+    # Euler's second-order error, larger with the 2-D null space of "x" (its null motion is
+    # larger and curves the x coordinate).
+    assert (err[:, -1] < (0.15 if data.selection == "x" else 0.1) * err[:, 0]).all()
+    assert (err[:, 10] < (0.75 if data.selection == "x" else 0.65) * err[:, 0]).all()
     # The arm stays away from singularities of A on these data.
     assert torch.linalg.svdvals(data.A)[:, -1].min() > 0.05
 

@@ -129,5 +129,8 @@ def join_fits(fits: Sequence[Fit]) -> Fit:
         cat("choice"),
         cat("row_ridge"),
         cat("refined"),
+        i0.method,
+        cat("predictability"),
+        cat("ambiguous"),
     )
     return Fit(ns, cm, torch.cat([f.U_ns for f in fits]), info)

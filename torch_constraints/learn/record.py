@@ -27,7 +27,11 @@ class TrainInfo:
     logged); ``choice (B,)`` the row model (:class:`~torch_constraints.learn.rows.RowModel`:
     ``0`` constant, ``1`` mixed, ``2`` RBF); ``row_ridge (B,)`` the ridge of each problem's
     state-dependent rows; ``refined (B,)`` whether ``refine="eq10"`` refitted the problem
-    (``None``: not asked for)."""
+    (``None``: not asked for); ``method`` the method that made the fit (``"joint"`` or
+    ``"paper"``). The joint method also records ``predictability (B, Q)``, the predictability
+    spectrum of the constant closed form (``nan`` where it was not fitted;
+    :func:`~torch_constraints.learn.constant.predictability_spectrum`), and ``ambiguous (B,)``:
+    the data do not clearly decide the rank (a warning names these problems)."""
 
     eq10: Tensor
     ns_cost: Tensor
@@ -38,6 +42,9 @@ class TrainInfo:
     choice: Tensor | None = None
     row_ridge: Tensor | None = None
     refined: Tensor | None = None
+    method: str = "paper"
+    predictability: Tensor | None = None
+    ambiguous: Tensor | None = None
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from torch import Tensor
 from ..basis import RBFBasis, length_unit, normalised_gaussians
 from ..models import ConstraintModel, NullSpaceComponent
 from ..spherical import unit_to_angles
+from .predict import loo_residuals
 
 __all__ = ["JointRefit", "REFINE_WIDTHS"]
 
@@ -35,31 +36,6 @@ def hat_basis(beta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     return (Qf @ Ur) * keep[:, None, :].to(beta.dtype), torch.where(keep, S, torch.inf), Vh
 
 
-def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
-    """Leave-one-out residuals ``(B, N, Q)`` of the least-squares fit of ``U`` on ``beta``:
-    ``r_n / (1 - h_nn)`` (``h`` the hat matrix's diagonal, never formed as ``N x N``); with
-    ``groups`` leave-one-group-out, ``r_g + Ub_g (I - Ub_g^T Ub_g)^-1 Ub_g^T r_g``.
-
-    ``Ub``: the ``Q`` of ``beta = Q R``, untruncated — these residuals only rank candidate
-    bases (the final fit truncates, :func:`hat_basis`), and choose as the truncated basis does
-    (design notes, "Joint refit (refine='eq10')")."""
-    Ub = torch.linalg.qr(beta)[0]
-    R = U - Ub @ (Ub.transpose(1, 2) @ U)
-    if groups is None:
-        h = Ub.square().sum(-1)
-        return R / (1 - h).clamp_min(1e-12)[..., None]
-    eye = torch.eye(Ub.shape[-1], dtype=U.dtype, device=U.device)
-    out = R.clone()
-    order = torch.argsort(groups, stable=True)
-    counts = torch.unique_consecutive(groups[order], return_counts=True)[1]
-    for idx in order.to(U.device).split(counts.tolist()):  # one group at a time: O(B M^2)
-        Ug, Rg = Ub[:, idx], R[:, idx]
-        # lstsq, not solve: I - Ub_g^T Ub_g is singular when one group holds all the data
-        corr = torch.linalg.lstsq(eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg).solution
-        out[:, idx] = Rg + Ug @ corr
-    return out
-
-
 @dataclass(frozen=True)
 class JointRefit:
     """Eq. (10) minimised jointly over ``u_ns`` and a constant ``A`` (options: ``centres`` and
@@ -79,9 +55,9 @@ class JointRefit:
             base = RBFBasis.fit(X, M, c, seed=self.seed)
             # one distance matrix per placement: the widths only rescale it
             unit = length_unit(base.width)[:, None, None]
-            d2 = torch.cdist(X / unit, base.centres / unit).square()
+            d2 = torch.cdist(base.scaled(X) / unit, base.scaled(base.centres) / unit).square()
             for w in REFINE_WIDTHS:
-                cand = RBFBasis(base.centres, base.width * w)
+                cand = base.with_width(base.width * w)
                 beta = normalised_gaussians(d2, cand.width, unit)
                 yield cand, beta if bool(torch.isfinite(beta).all()) else cand(X)
 
@@ -132,7 +108,9 @@ class JointRefit:
         pick = torch.stack(scores).argmin(0)  # per problem; ties: the first candidate
         ar = torch.arange(B, device=Un.device)
         best_basis = RBFBasis(
-            torch.stack([c.centres for c in cands])[pick, ar], torch.stack([c.width for c in cands])[pick, ar]
+            torch.stack([c.centres for c in cands])[pick, ar],
+            torch.stack([c.width for c in cands])[pick, ar],
+            torch.stack([c.scale for c in cands])[pick, ar],
         )
         # The chosen basis (placed on the selection points, as step 1's) fitted on all points.
         beta = best_basis(X)
@@ -147,7 +125,9 @@ class JointRefit:
         t = todo[:, None, None]
         old = ns_model.basis
         basis = RBFBasis(
-            torch.where(t, best_basis.centres, old.centres), torch.where(todo, best_basis.width, old.width)
+            torch.where(t, best_basis.centres, old.centres),
+            torch.where(todo, best_basis.width, old.width),
+            torch.where(todo[:, None], best_basis.scale, old.scale),
         )
         new_ns = NullSpaceComponent(basis, torch.where(t, W, ns_model.weight.detach()), ns_model.scale)
         # rows: the eigenvectors of the S largest eigenvalues, largest first (constant angles:

@@ -197,7 +197,7 @@ class Step1:
         C, R = len(factors_list), max(1, self.restarts)
         factors = torch.tensor(factors_list, dtype=X.dtype, device=X.device)
         rep = lambda t, k: t.repeat_interleave(k, dim=0)  # noqa: E731
-        cand = RBFBasis(rep(base.centres, C), rep(base.width, C) * factors.repeat(B))
+        cand = RBFBasis(rep(base.centres, C), rep(base.width, C) * factors.repeat(B), rep(base.scale, C))
         Xc, Uc = rep(X, C), rep(Un, C)
         beta = cand(Xc)  # (B*C, N, M)
         Ws, scores, energies = [], [], []
@@ -236,7 +236,7 @@ class Step1:
         # Polish the winner's best fold fit on all points.
         fold = fold_scores[:, ar, best].argmin(0)
         W_best = torch.stack(Ws)[fold, ar, best]
-        basis = RBFBasis(base.centres, base.width * factors[best // R])
+        basis = base.with_width(base.width * factors[best // R])
         if not polish:
             return Step1Fit(basis, W_best, score[ar, best], None, score[ar, best])
         # from a subsample fit, the polish starts close: polish_iter bounds it

@@ -4,7 +4,7 @@ State ``x = q`` (3 joint angles), action ``u = qdot``. Task coordinates ``r = (x
 of the end effector (see :mod:`torch_constraints.kinematics`; ``psi = q1 + q2 + q3``,
 measured from +x toward +z). A task controls two of them, chosen by the paper's
 selection matrix ``Lambda`` (:data:`SELECTIONS`); the constraint is
-``A(q) = Lambda_rows J(q)`` (2x3, the non-zero rows of ``Lambda J``), and the observed
+``A(q) = Lambda_rows J(q)`` (Sx3, the non-zero rows of ``Lambda J``), and the observed
 action is
 
     u = A^+ b + N pi,     N = I - A^+ A,
@@ -41,6 +41,7 @@ from torch_constraints.systems._urdf import MISSING_HINT, default_urdf
 
 __all__ = [
     "DEFAULT_URDF",
+    "PAPER_SELECTIONS",
     "SELECTIONS",
     "PlanarArm",
     "PlanarArmData",
@@ -53,12 +54,16 @@ __all__ = [
 #: (:func:`torch_constraints.systems.urdf_path` ``("planar_3link")``): a filesystem path.
 DEFAULT_URDF = default_urdf("planar_3link")
 
-#: The paper's 3x3 selection matrices Lambda over task coordinates (x, z, psi).
+#: The paper's 3x3 selection matrices Lambda over task coordinates (x, z, psi), and ``"x"``, a
+#: one-dimensional task (a two-dimensional null space, beyond the paper).
 SELECTIONS: dict[str, torch.Tensor] = {
     "xz": torch.tensor([[1.0, 0, 0], [0, 1, 0], [0, 0, 0]], dtype=torch.float64),
     "xpsi": torch.tensor([[1.0, 0, 0], [0, 0, 0], [0, 0, 1]], dtype=torch.float64),
     "zpsi": torch.tensor([[0.0, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=torch.float64),
+    "x": torch.tensor([[1.0, 0, 0], [0, 0, 0], [0, 0, 0]], dtype=torch.float64),
 }
+#: The paper's three task spaces (Table II, Fig. 5).
+PAPER_SELECTIONS = ("xz", "xpsi", "zpsi")
 
 #: Paper's sampling ranges: start q ~ U[0,10deg] x U[90,100deg] x U[0,10deg];
 #: targets r*_x ~ U[-1, 1], r*_z ~ U[0, 2], r*_psi ~ U[0, pi].
@@ -75,7 +80,7 @@ def _selection_index(selection: str) -> list[int]:
 
 
 def selection_rows(selection: str) -> torch.Tensor:
-    """(2, 3) the non-zero rows of ``SELECTIONS[selection]`` (so ``A = rows @ J``)."""
+    """(S, 3) the non-zero rows of ``SELECTIONS[selection]`` (so ``A = rows @ J``)."""
     idx = _selection_index(selection)
     return SELECTIONS[selection][idx].clone()
 

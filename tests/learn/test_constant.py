@@ -1,0 +1,136 @@
+"""``method="joint"``'s closed form for constant constraints (torch_constraints.learn.constant):
+null spaces of any dimension, targets per point and per trajectory, mixed units, and the
+warning when the predictability spectrum does not decide the rank (issue 21)."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import pytest
+import torch
+
+import torch_constraints as tc
+from torch_constraints.learn.constant import NULL_MAX, RHO_FLOOR, TASK_MIN, null_dimension
+from torch_constraints.metrics import nppe
+from torch_constraints.systems import synthetic, toy
+
+
+def _fit(Q, S, policy, per, seed, n=400):
+    kw = dict(policy=policy, per=per, system_seed=seed)
+    tr = synthetic.constant_constraint(Q, S, n, seed=seed, **kw)
+    te = synthetic.constant_constraint(Q, S, n, seed=100 + seed, **kw)
+    groups = tr.traj if per == "trajectory" else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", tc.AmbiguousRankWarning)  # these data decide the rank
+        m = tc.learn_constraints(tr.X, tr.U, groups=groups, method="joint")
+    return m, float(nppe(te.N, m.projection(te.X), te.pi, te.U))
+
+
+@pytest.mark.parametrize(
+    "Q, S, policy, per",
+    [
+        (3, 1, "linear", "point"),  # a 2-D null space: eq. (6) alone does not decide u_ns
+        (3, 1, "nonlinear", "point"),
+        (4, 2, "linear", "trajectory"),
+        (7, 5, "linear", "point"),
+    ],
+)
+def test_constant_constraint_of_any_null_dimension(Q, S, policy, per):
+    """Defaults but ``method="joint"``, no u_ns handed in: the true rank and the null space."""
+    m, e = _fit(Q, S, policy, per, seed=1)
+    assert m.rank == S
+    assert e <= 1e-2
+    assert m.train_info.method == "joint"
+    rho = m.train_info.predictability[0]
+    assert bool((rho[: Q - S] <= NULL_MAX).all()) and bool((rho[Q - S :] >= TASK_MIN).all())
+
+
+def test_null_dimension_reads_the_largest_admissible_gap():
+    """Hand-made spectra: the split goes into the largest ratio between admissible neighbours;
+    a middle value within both bounds makes two readings of similar strength (ambiguous)."""
+    rho = torch.tensor(
+        [
+            [1e-4, 2e-4, 0.9],  # two null directions, one task
+            [0.6, 0.8, 1.0],  # all task
+            [1e-5, 1e-4, 2e-4],  # all null
+            [1e-3, 0.08, 1.0],  # the middle direction could be either (read as a task)
+        ],
+        dtype=torch.float64,
+    )
+    k, gap, amb = null_dimension(rho)
+    assert k.tolist() == [2, 0, 3, 1]
+    assert gap[0] == pytest.approx(math.log(0.9 / RHO_FLOOR))  # equally predictable below the floor
+    assert amb.tolist() == [False, False, False, True]
+
+
+def _ambiguous_data(noise, seed=0, n=400):
+    """3-D data: one direction pure noise (a task), one predictable (null), and one whose
+    unpredictable share ``noise**2 / (0.5 + noise**2)`` lies between the two."""
+    g = torch.Generator().manual_seed(seed)
+    X = 2 * torch.rand(n, 3, generator=g, dtype=torch.float64) - 1
+    U = torch.stack(
+        [
+            torch.randn(n, generator=g, dtype=torch.float64),
+            torch.sin(math.pi * X[:, 0]) + noise * torch.randn(n, generator=g, dtype=torch.float64),
+            torch.cos(math.pi * X[:, 1]),
+        ],
+        1,
+    )
+    return X, U
+
+
+def test_ambiguous_rank_warns_once_and_is_recorded():
+    X, U = _ambiguous_data(0.2)
+    with pytest.warns(tc.AmbiguousRankWarning, match="do not clearly decide the rank") as rec:
+        m = tc.learn_constraints(X, U, method="joint")
+    assert len([w for w in rec if issubclass(w.category, tc.AmbiguousRankWarning)]) == 1
+    assert bool(m.train_info.ambiguous.all())
+    # the clear version of the same data: no warning
+    X, U = _ambiguous_data(0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", tc.AmbiguousRankWarning)
+        m = tc.learn_constraints(X, U, method="joint")
+    assert m.rank == 1 and not bool(m.train_info.ambiguous.any())
+
+
+def test_no_warning_on_the_paper_toy():
+    tr = toy.generate("sinusoidal", 150, trials=6, seed=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", tc.AmbiguousRankWarning)
+        m = tc.learn_constraints(tr.X, tr.U, method="joint")
+    assert m.ranks.tolist() == [1] * 6
+
+
+def test_table1_sinusoidal_closed_form():
+    """Table I's hardest policy, ``method="joint"``: rank 1 and test NPPE below the paper's mean
+    (1.1e-4) in median; the paper's method on the same data is worse in median."""
+    tr = toy.generate("sinusoidal", 150, trials=10, seed=2)
+    te = toy.generate("sinusoidal", 150, trials=10, seed=1002, theta=tr.theta)
+    m = tc.learn_constraints(tr.X, tr.U, method="joint")
+    assert m.ranks.tolist() == [1] * 10
+    e = nppe(te.N, m.projection(te.X), te.pi, te.U)
+    assert float(e.median()) <= 1.1e-4
+    p = tc.learn_constraints(tr.X, tr.U, method="paper")
+    assert float(e.median()) < float(nppe(te.N, p.projection(te.X), te.pi, te.U).median())
+
+
+def test_mixed_units_state_dependent_toy():
+    """Table I's state-dependent toy with state column 1 in millimetres: the NPPE within 2x of
+    the fit in the given units (the RBFs' per-column state scale)."""
+    kw = dict(trials=2, constraint="state_dependent")
+    tr, te = toy.generate("linear", 300, seed=21, **kw), toy.generate("linear", 300, seed=22, **kw)
+    s = torch.tensor([1000.0, 1.0], dtype=torch.float64)
+    e = []
+    for k in (torch.ones(2, dtype=torch.float64), s):
+        m = tc.learn_constraints(tr.X * k, tr.U, method="joint")
+        assert m.ranks.tolist() == [1, 1]
+        e.append(float(nppe(te.N, m.projection(te.X * k), te.pi, te.U).mean()))
+    assert e[1] <= 2 * e[0] + 1e-6, e
+
+
+def test_given_u_ns_uses_the_paper_rows():
+    """With the true u_ns handed in eq. (6) is not needed: the paper's rows (method recorded)."""
+    d = synthetic.constant_constraint(3, 1, 200, seed=3)
+    m = tc.learn_constraints(d.X, d.U, null_space_component=d.u_ns, method="joint")
+    assert m.train_info.method == "paper" and m.rank == 1

@@ -1,0 +1,202 @@
+"""Constant constraints in closed form: ``u_ns``, the rows and the rank jointly (eq. 10, §III-C).
+
+For a constant projector ``N`` of rank ``Q - S`` and ``u_ns = W^T beta``, eq. (10) minimised
+over ``W`` is ``tr(N U^T (I - H) U N)`` (``H`` the hat matrix of ``beta``): ``u_ns`` is the
+least-squares fit of ``N u``, and the null space is where ``u`` is predictable from the state.
+Which directions those are, and how many, is read off the held-out residuals ``R`` of the
+regression of ``u`` on ``beta``: along a direction ``v`` of the null space ``v.u`` is a function
+of the state and ``v.R`` is small; along a task direction ``v.u = v.A^+ b`` varies between
+observations at the same state and ``v.R`` is about as large as ``v.u`` itself. The
+*predictability spectrum* ``rho`` (generalised eigenvalues of ``sum R R^T`` against
+``sum u u^T``) is that ratio per direction; a direction is in the task space when more than
+the motion along it is markedly less predictable than along the null directions
+(:func:`null_dimension`). No step-1 estimate enters, so
+the answer does not depend on which of eq. (6)'s exact solutions a solver finds (for null
+spaces of dimension >= 2 there are many), and the test is per direction, so a task motion ten
+times smaller than the null-space motion counts as much as a large one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import torch
+from torch import Tensor
+
+from ..basis import RBFBasis
+from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases, loo_residuals, pick_bases
+from .refine import REFINE_WIDTHS, hat_basis
+
+__all__ = ["ConstantFit", "ConstantRows", "predictability_spectrum", "null_dimension"]
+
+#: the bounds of the split between null and task directions (:func:`null_dimension`): a task
+#: direction has at least ``TASK_MIN`` of its motion unpredictable, a null direction at most
+#: ``NULL_MAX``; ``RHO_FLOOR``: shares below it are equally predictable (1 % r.m.s.)
+TASK_MIN, NULL_MAX, RHO_FLOOR = 0.05, 0.5, 1e-3
+
+
+def null_dimension(rho: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The null-space dimension ``k (B,)`` read off a predictability spectrum ``rho (B, Q)``
+    (ascending) and whether the reading is ambiguous ``(B,)``.
+
+    Returns ``k``, the log-ratio of its gap ``(B,)`` and the ambiguity. The split goes into
+    the largest gap (ratio) between consecutive ``rho``: below it the
+    directions whose motion the state predicts, above it those it does not. A split is
+    admissible when the last null direction has ``rho <= NULL_MAX`` and the first task
+    direction ``rho >= TASK_MIN``; all-task (``k = 0``) scores ``rho_1 / TASK_MIN``, all-null
+    (``k = Q``) ``NULL_MAX / rho_Q``. A ratio, not a threshold, so that a null direction that
+    noise or approximation error makes a little unpredictable does not count as a task, and a
+    task whose motion is half predictable (a fixed target) still does. Ambiguous: the best gap
+    is under 4x, or another admissible split is nearly as good (within a factor 2 in log).
+    """
+    B, Q = rho.shape
+    r = torch.nan_to_num(rho, nan=math.inf).clamp_min(RHO_FLOOR).log()
+    lo = torch.cat([torch.full_like(r[:, :1], math.log(TASK_MIN)), r], 1)  # rho_k, k = 0..Q
+    hi = torch.cat([r, torch.full_like(r[:, :1], math.log(NULL_MAX))], 1)  # rho_{k+1}
+    ok = torch.ones_like(lo, dtype=torch.bool)
+    ok[:, 1:] &= r <= math.log(NULL_MAX)  # the last null direction is mostly predictable
+    ok[:, :Q] &= r >= math.log(TASK_MIN)  # the first task direction is unpredictable enough
+    score = torch.where(ok, hi - lo, -math.inf)
+    top = score.topk(min(2, Q + 1), dim=1)
+    k = top.indices[:, 0]
+    best = top.values[:, 0]
+    second = top.values[:, 1] if Q >= 1 else torch.full_like(best, -math.inf)
+    ambiguous = (best < math.log(4)) | (second > 0.5 * best)
+    return k, best, ambiguous
+
+
+def predictability_spectrum(R: Tensor, U: Tensor, weight: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """``rho (B, Q)`` ascending and the directions ``V (B, Q, Q)`` (columns) of the generalised
+    eigenproblem ``C v = rho G v``, ``C = sum w R R^T``, ``G = sum w u u^T`` (points weighted by
+    ``weight (B, N)``): ``rho`` is the held-out share of the motion along ``v``."""
+    w = torch.ones_like(U[..., 0]) if weight is None else weight
+    C = (R * w[..., None]).transpose(1, 2) @ R
+    G = (U * w[..., None]).transpose(1, 2) @ U
+    Q = U.shape[-1]
+    eye = torch.eye(Q, dtype=U.dtype, device=U.device)
+    G = G + (1e-12 * G.diagonal(dim1=-2, dim2=-1).sum(-1) + torch.finfo(U.dtype).tiny)[:, None, None] * eye
+    L = torch.linalg.cholesky(G)
+    Li = torch.linalg.solve_triangular(L, eye.expand_as(G), upper=False)
+    rho, Y = torch.linalg.eigh(Li @ C @ Li.transpose(1, 2))
+    return rho, Li.transpose(1, 2) @ Y
+
+
+@dataclass(frozen=True)
+class ConstantFit:
+    """The closed-form constant constraint of ``B`` problems.
+
+    Attributes:
+        rank: ``(B,)``.
+        rows: ``(B, Q, Q)`` orthonormal rows, the ``rank`` task rows first (most unpredictable
+            first), then the null space's.
+        basis, W: the ``u_ns`` model ``W^T beta`` (normalised units), ``W (B, M, Q)``.
+        rho: ``(B, Q)`` the predictability spectrum at the chosen basis (ascending).
+        ambiguous: ``(B,)`` the spectrum's split is not clear (:func:`null_dimension`).
+    """
+
+    rank: Tensor
+    rows: Tensor
+    basis: RBFBasis
+    W: Tensor
+    rho: Tensor
+    ambiguous: Tensor
+
+    def projection(self) -> Tensor:
+        """``N (B, Q, Q)`` of the chosen rank."""
+        B, Q, _ = self.rows.shape
+        null = torch.arange(Q, device=self.rank.device)[None] >= self.rank[:, None]  # (B, Q)
+        Vn = self.rows * null[..., None].to(self.rows.dtype)
+        return Vn.transpose(1, 2) @ Vn
+
+
+@dataclass(frozen=True)
+class ConstantRows:
+    """The constant row model of Algorithm 2 in closed form, joint with ``u_ns``.
+
+    Candidate bases: the sizes of :data:`~torch_constraints.learn.predict.GRID_SIZES` (grid and
+    cell placements, ``P <= 2``) or :data:`~torch_constraints.learn.predict.KMEANS_SIZES` up to a
+    third of the points, times :data:`~torch_constraints.learn.refine.REFINE_WIDTHS`. The null
+    space has the largest dimension read off some candidate's predictability spectrum
+    (:func:`null_dimension`); the candidate with the lowest held-out eq. (10) at that rank
+    makes the model.
+    """
+
+    centres: str = "auto"
+    seed: int = 0
+
+    def fit(
+        self,
+        X: Tensor,
+        Un: Tensor,
+        groups: Tensor | None,
+        S_max: int,
+        min_rank: int = 0,
+        sub: Tensor | None = None,
+    ) -> ConstantFit:
+        """Fit ``X (B, N, P)``, normalised ``Un (B, N, Q)`` (``groups``: the points' labels, held
+        out together), rank between ``min_rank`` and ``S_max``. With ``sub`` the rank, rows and
+        basis are chosen on those points, and ``u_ns``'s weights fitted on all."""
+        if sub is not None:
+            fit = self.fit(
+                X[:, sub], Un[:, sub], None if groups is None else groups[sub.cpu()], S_max, min_rank
+            )
+            Ub, S, Vh = hat_basis(fit.basis(X))
+            W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un @ fit.projection())) / S[..., None])
+            return replace(fit, W=W)
+        B, N, Q = Un.shape
+        P = X.shape[-1]
+        sizes = tuple(m for m in (GRID_SIZES if P <= 2 else KMEANS_SIZES) if m <= max(1, N // 3))
+        sizes = sizes or (max(1, min(N // 3, 16)),)
+        cands, Cs, ks, gaps, ambs = [], [], [], [], []
+        for cand, beta in candidate_bases(X, sizes, self.centres, self.seed, REFINE_WIDTHS):
+            R = loo_residuals(beta, Un, groups)
+            rho, _ = predictability_spectrum(R, Un)
+            k_c, gap_c, amb_c = null_dimension(rho)
+            cands.append(cand)
+            Cs.append(R.transpose(1, 2) @ R)
+            ks.append(k_c)
+            gaps.append(gap_c)
+            ambs.append(amb_c)
+        # the null space: the most directions that some regression predicts (held out, a task
+        # direction is never predictable, so a poor regression can only lose null directions);
+        # the clearest such reading says whether it is ambiguous
+        k_all = torch.stack(ks)  # (K, B)
+        k = k_all.amax(0)
+        gap = torch.where(k_all == k, torch.stack(gaps), -math.inf)
+        ambiguous = torch.stack(ambs).gather(0, gap.argmax(0)[None])[0]
+        k = k.clamp(min=Q - S_max, max=Q - min_rank)
+        # the model's basis at that rank: the lowest held-out eq. (10), the k smallest eigenvalues
+        low = torch.arange(Q, device=Un.device)[None] < k[:, None]  # (B, Q)
+        scores = torch.stack([(torch.linalg.eigvalsh(C) * low).sum(-1) for C in Cs])
+        pick = torch.nan_to_num(scores, nan=math.inf).argmin(0)
+        basis = pick_bases(cands, pick)
+        beta = basis(X)
+        Ub, S, Vh = hat_basis(beta)
+        rho, V = predictability_spectrum(loo_residuals(beta, Un, groups), Un)
+        rows = _rows(V, k)
+        null = torch.arange(Q, device=Un.device)[None] >= (Q - k)[:, None]
+        Vn = rows * null[..., None].to(Un.dtype)
+        Nproj = Vn.transpose(1, 2) @ Vn
+        W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un @ Nproj)) / S[..., None])
+        return ConstantFit(Q - k, rows, basis, W, rho, ambiguous)
+
+
+def _rows(V: Tensor, k: Tensor) -> Tensor:
+    """Orthonormal rows ``(B, Q, Q)``: the complement of the ``k`` most predictable directions
+    (the task rows, most unpredictable first), then an orthonormal basis of those directions.
+    ``V`` holds the generalised eigenvectors, ascending ``rho``."""
+    B, Q, _ = V.shape
+    flip = torch.flip(V, [-1])  # descending rho: task directions first
+    # null space: span of the k most predictable (the last k columns of flip)
+    null = torch.linalg.qr(V)[0]  # first k columns span the k smallest-rho directions
+    rows = torch.empty_like(V)
+    for kk in k.unique().tolist():
+        m = k == kk
+        Vn = null[m][:, :, :kk]  # (b, Q, kk)
+        Pn = Vn @ Vn.transpose(1, 2)
+        T = flip[m][:, :, : Q - kk]  # task directions, projected out of the null space
+        T = T - Pn @ T
+        Tq = torch.linalg.qr(T)[0] if Q - kk else T
+        rows[m] = torch.cat([Tq, Vn], -1).transpose(1, 2)
+    return rows

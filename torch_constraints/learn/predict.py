@@ -1,0 +1,82 @@
+"""What the state predicts of ``u``: held-out residuals of regressions of ``u`` on RBFs.
+
+The method's identifying assumptions (§III: the task policy ``b`` varies across observations,
+the null-space policy ``pi`` is a function of the state) say where the task space is: at a
+state ``x``, ``u_ns(x) = N(x) pi(x)`` is determined by ``x``, while ``u_ts = A^+ b`` varies from
+observation to observation. Regressing ``u`` on RBFs of ``x`` and keeping the *held-out*
+residuals (leave-one-out, or leave-one-group-out for trajectories) separates the two: the
+residuals ``R`` lie in the row space of ``A`` (plus approximation error), ``F = u - R`` holds the
+null-space motion (and the part of the task motion the state predicts). The closed form of
+constant constraints (:mod:`~torch_constraints.learn.constant`) reads the rank off them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import torch
+from torch import Tensor
+
+from ..basis import RBFBasis, length_unit, normalised_gaussians
+
+__all__ = ["loo_residuals", "candidate_bases", "pick_bases", "GRID_SIZES", "KMEANS_SIZES"]
+
+#: candidate basis sizes: grids for P <= 2 (cells and edge-to-edge), k-means otherwise; sizes
+#: above a third of the points are skipped
+GRID_SIZES = (16, 36, 64, 100)
+KMEANS_SIZES = (20, 50, 100, 200)
+
+
+def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
+    """Leave-one-out residuals ``(B, N, Q)`` of the least-squares fit of ``U`` on ``beta``:
+    ``r_n / (1 - h_nn)`` (``h`` the hat matrix's diagonal, never formed as ``N x N``); with
+    ``groups`` leave-one-group-out, ``r_g + Ub_g (I - Ub_g^T Ub_g)^-1 Ub_g^T r_g``.
+
+    ``Ub``: the ``Q`` of ``beta = Q R``, untruncated — these residuals rank candidate bases."""
+    Ub = torch.linalg.qr(beta)[0]
+    R = U - Ub @ (Ub.transpose(1, 2) @ U)
+    if groups is None:
+        h = Ub.square().sum(-1)
+        return R / (1 - h).clamp_min(1e-12)[..., None]
+    eye = torch.eye(Ub.shape[-1], dtype=U.dtype, device=U.device)
+    out = R.clone()
+    order = torch.argsort(groups, stable=True)
+    counts = torch.unique_consecutive(groups[order], return_counts=True)[1]
+    for idx in order.to(U.device).split(counts.tolist()):  # one group at a time: O(B M^2)
+        Ug, Rg = Ub[:, idx], R[:, idx]
+        # lstsq, not solve: I - Ub_g^T Ub_g is singular when one group holds all the data
+        corr = torch.linalg.lstsq(eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg).solution
+        out[:, idx] = Rg + Ug @ corr
+    return out
+
+
+def candidate_bases(
+    X: Tensor, sizes: tuple[int, ...], centres: str, seed: int, widths: tuple[float, ...]
+) -> Iterator[tuple[RBFBasis, Tensor]]:
+    """``(basis, beta at X)`` for every size, placement and width factor: for ``P <= 2`` and a
+    size ``k**P`` the grid and the grid of cell midpoints (unless ``centres="kmeans"``), else
+    ``centres`` (``"auto"``: k-means). One distance matrix per placement: widths rescale it."""
+    P = X.shape[-1]
+    for M in sizes:
+        grid = P <= 2 and round(M ** (1.0 / P)) ** P == M and centres != "kmeans"
+        for c in ("grid", "cells") if grid else (centres,):
+            base = RBFBasis.fit(X, M, c, seed=seed)
+            unit = length_unit(base.width)[:, None, None]
+            d2 = torch.cdist(base.scaled(X) / unit, base.scaled(base.centres) / unit).square()
+            for w in widths:
+                cand = RBFBasis(base.centres, base.width * w, base.scale)
+                beta = normalised_gaussians(d2, cand.width, unit)
+                yield cand, beta if bool(torch.isfinite(beta).all()) else cand(X)
+
+
+def pick_bases(cands: list[RBFBasis], pick: Tensor) -> RBFBasis:
+    """Per problem ``b`` the basis ``cands[pick[b]]``, as one batched basis (smaller ones padded
+    with far centres, :meth:`RBFBasis.padded`)."""
+    used = sorted(set(pick.tolist()))
+    M = max(cands[i].num_basis for i in used)
+    first = cands[used[0]].padded(M)
+    centres, width, scale = first.centres.clone(), first.width.clone(), first.scale.clone()
+    for i in used[1:]:
+        c, m = cands[i].padded(M), pick == i
+        centres[m], width[m], scale[m] = c.centres[m], c.width[m], c.scale[m]
+    return RBFBasis(centres, width, scale)
