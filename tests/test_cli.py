@@ -307,3 +307,16 @@ def test_evaluate_dimension_mismatch_and_bad_model(data, toy_model, tmp_path, ca
     junk.write_bytes(b"not a model")
     rc, _, err = call(capsys, "evaluate", junk, data / "toy.npz")
     assert_error(rc, err, "not a readable torch_constraints model file")
+
+
+def test_fit_method_joint(data, tmp_path, capsys):
+    """``--method joint`` reaches the library's option and is recorded in the saved model."""
+    out = tmp_path / "joint.pt"
+    rc, _, err = call(capsys, "fit", data / "toy.csv", "--out", out, *TOY_OPTS, "--method", "joint")
+    assert rc == 0, err
+    meta = json.loads((tmp_path / "joint.pt.json").read_text())
+    assert meta["options"]["method"] == "joint" and tc.load(out).config["method"] == "joint"
+    rec = tc.io.read_recording(data / "toy.csv")
+    X, U = torch.as_tensor(rec.X), torch.as_tensor(rec.U)
+    want = tc.learn_constraints(X, U, ns_basis=9, constraint_basis=4, method="joint")
+    assert torch.allclose(tc.load(out).projection(X), want.projection(X), atol=1e-12)

@@ -214,6 +214,7 @@ def learn_constraints(
         "row_model": row_model,
         "solver": solver if isinstance(solver, str) else type(solver).__name__,
         "refine": refine,
+        "method": info.method,
         "seed": int(seed),
         "dtype": str(dtype).replace("torch.", ""),
         "state_dim": P,

@@ -12,6 +12,7 @@ __all__ = [
     "CENTRES",
     "OBJECTIVES",
     "REFINES",
+    "METHODS",
     "POLICY_MODELS",
     "check_choice",
 ]
@@ -24,6 +25,8 @@ OBJECTIVES = ("eq10", "eq8", "eq12")
 # Row models: the labels of torch_constraints.learn.rows.RowModel, or "auto".
 #: the joint refit of constant constraints after the rank is chosen.
 REFINES = ("none", "eq10")
+#: ``method``: the paper's steps as written, or with the closed form of constant constraints.
+METHODS = ("paper", "joint")
 #: models of the learnt null-space policy (:mod:`torch_constraints.policy`).
 POLICY_MODELS = ("rbf", "mlp")
 

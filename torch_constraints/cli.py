@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from .choices import CENTRES, REFINES
+from .choices import CENTRES, METHODS, REFINES
 
 PROG = "torch-constraints"
 #: Rows of a link's geometric Jacobian (:meth:`KinematicChain.jacobian`).
@@ -222,6 +222,7 @@ def cmd_fit(args) -> int:
         max_rank=args.max_rank,
         seed=args.seed,
         refine=args.refine,
+        method=args.method,
         policy=None if args.policy == "none" else args.policy,
     )
     t0 = time.perf_counter()
@@ -432,6 +433,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=REFINES,
         default="none",
         help="'eq10': refit constant constraints by eq. (10) jointly over u~_ns and A~ (closed form)",
+    )
+    f.add_argument(
+        "--method",
+        choices=METHODS,
+        default="paper",
+        help="'joint': constant constraints of any null-space dimension in closed form (u~_ns, rows, rank)",
     )
     f.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     f.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")

@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .basis import RBFBasis
-from .choices import CENTRES, OBJECTIVES, REFINES, check_choice
+from .choices import CENTRES, METHODS, OBJECTIVES, REFINES, check_choice
 from .learn.constant import ConstantFit, ConstantRows
 from .learn.parallel import Fit, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
@@ -47,9 +47,6 @@ def _positive_int_or(name: str, value, other: str | None) -> None:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
         alt = f" or {other!r}" if other is not None else ""
         raise ValueError(f"{name} must be a positive int{alt}, got {value!r}")
-
-
-METHODS = ("joint", "paper")
 
 
 @dataclass(frozen=True)
