@@ -139,6 +139,7 @@ def main(argv=None) -> None:
         ranks, e, sec, info = fit(train, test, true_rank, options)
         lines.append(row(name, true_rank, ranks, e, sec, info))
         print(lines[-1], flush=True)
+        write("general.md", "\n".join(lines) + "\n")  # after every case: long runs keep their rows
     if not args.cases or any(c in "mixed units" for c in args.cases):
         rows = mixed_units(args.trials)
         print("\n".join(rows), flush=True)
