@@ -23,11 +23,11 @@ from .learn.constant import ConstantFit, ConstantRows
 from .learn.parallel import Fit, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
 from .learn.record import Recorder, TrainInfo
-from .learn.refine import JointRefit
+from .learn.refine import JointRefit, hat_basis
 from .learn.residuals import NullSpaceResidual
 from .learn.rows import RowData, RowFitter, RowModel
 from .learn.selection import RowSelection, merge
-from .learn.splits import selection_points
+from .learn.splits import selection_points, split_masks
 from .learn.step1 import Step1, normalise
 from .models import ConstraintModel, NullSpaceComponent
 from .objectives import eq10
@@ -126,7 +126,9 @@ class Trainer:
             else ``1``. Torch's thread count is lowered for the call and restored after (design
             notes, "Threads: splitting a batch").
         method: ``"paper"`` (default: the steps above as written) or ``"joint"``.
-            ``"joint"``: the paper's fit, then every Algorithm-2 problem whose rows came out
+            ``"joint"``: the paper's fit (its row model chosen against the closed form below:
+            :meth:`~torch_constraints.learn.selection.RowSelection.choose`), then every
+            Algorithm-2 problem whose rows came out
             constant (or whose rank is above the closed form's clear reading) refitted by
             :class:`~torch_constraints.learn.constant.ConstantRows` — ``u_ns``, the constant
             rows and the rank jointly in closed form, right for null spaces of any dimension;
@@ -310,7 +312,9 @@ class Trainer:
         S_max = self.max_rank if self.max_rank is not None else min(R, Q)
         return max(0, min(S_max, R))
 
-    def _fit(self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, progress: bool) -> Fit:
+    def _fit(
+        self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, progress: bool, reference=None
+    ) -> Fit:
         """:meth:`fit` for one part of the batch (``Phi`` evaluated, ``M_ns`` chosen)."""
         B, N, Q = U.shape
         recorder = Recorder(B, progress)
@@ -352,7 +356,9 @@ class Trainer:
         if M_c == 1 or S_max == 0:
             choice = torch.zeros(B, dtype=torch.long, device=U.device)
         elif self.row_model == "auto":
-            choice, chosen = stages.selection.choose(picked, S_max, groups_sub, recorder.selection())
+            choice, chosen = stages.selection.choose(
+                picked, S_max, groups_sub, recorder.selection(), reference
+            )
             ridges = chosen if chosen is not None else ridges
         else:
             model = RowModel.from_label(self.row_model)
@@ -410,24 +416,29 @@ class Trainer:
 
     # ------------------------------------------------------------------ method="joint"
     def _fit_joint(self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, progress: bool) -> Fit:
-        """:meth:`fit` of ``method="joint"`` for one part of the batch: the paper's fit, then
+        """:meth:`fit` of ``method="joint"`` for one part of the batch: the paper's fit (its
+        row model chosen against the closed form's held-out eq. 10), then
         every Algorithm-2 problem whose kept rows are all constant (rank 0 included), or whose
         rank is above the closed form's clear reading, refitted by
         :class:`~torch_constraints.learn.constant.ConstantRows`: ``u_ns``, the rows and the
         rank jointly in closed form, the rank read off the predictability spectrum. Why: eq. (6)
         determines ``u_ns`` only for a one-dimensional null space (design notes, "Null spaces
         of any dimension")."""
-        fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, progress)
-        info = fit.info
         B, N, Q = U.shape
+        Un, scale = normalise(U)
+        sub = selection_points(N, self.select_points, self.seed, self.groups, U.device)
+        S_max = self._max_rank(Q, Q)
+        reference = None
+        if Phi is None and self.row_model == "auto" and self.constraint_basis != 1 and S_max > 0:
+            reference = self._closed_form_reference(stages, X, Un, sub, S_max)
+        fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, progress, reference)
+        info = fit.info
         info.method = "joint"
         info.predictability = U.new_full((B, Q), math.nan)
         info.ambiguous = torch.zeros(B, dtype=torch.bool, device=U.device)
         if Phi is not None or fit.ns is None:
             return fit
-        Un, scale = normalise(U)
-        sub = selection_points(N, self.select_points, self.seed, self.groups, U.device)
-        cf = stages.constant.fit(X, Un, self.groups, self._max_rank(Q, Q), sub=sub)
+        cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub)
         # the closed form replaces constant rows, and state-dependent ones where it clearly
         # reads fewer task dimensions, but some (the paper's rows then took null motion for a
         # task; a reading of none can be a state-dependent task of small motion)
@@ -451,6 +462,27 @@ class Trainer:
         info.predictability = torch.where(todo[:, None], cf.rho, info.predictability)
         info.ambiguous = todo & cf.ambiguous
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
+
+    def _closed_form_reference(self, stages: _Stages, X, Un, sub, S_max: int) -> tuple[Tensor, Tensor]:
+        """The closed form's held-out eq. (10) ``(B,)`` on the row-model selection's split, and
+        the rank it reads there."""
+        Xs, Us = (X, Un) if sub is None else (X[:, sub], Un[:, sub])
+        gs = self.groups if sub is None or self.groups is None else self.groups[sub.cpu()]
+        B, n = Us.shape[:2]
+        tr, va = split_masks(B, n, self.val_frac, self.seed + 1, Us, gs)
+        ti, vi = tr[0].nonzero().squeeze(1), va[0].nonzero().squeeze(1)
+        cf = stages.constant.fit(Xs[:, ti], Us[:, ti], None if gs is None else gs[ti.cpu()], S_max)
+        return _held_out_eq10(cf, Xs, Us, ti, vi), cf.rank
+
+
+def _held_out_eq10(cf: ConstantFit, X: Tensor, Un: Tensor, tr: Tensor, va: Tensor) -> Tensor:
+    """Eq. (10) ``(B,)`` on the points ``va`` of the closed form ``cf`` with ``u_ns``'s weights
+    fitted on the points ``tr`` (index tensors)."""
+    Ub, S, Vh = hat_basis(cf.basis(X[:, tr]))
+    Np = cf.projection()
+    W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un[:, tr] @ Np)) / S[..., None])
+    Uc = cf.basis(X[:, va]) @ W
+    return eq10(Uc, Un[:, va] - Uc, Np[:, None])
 
 
 def _warn_ambiguous(fit: Fit) -> Fit:

@@ -48,6 +48,12 @@ def merge(seqs: dict, choice: Tensor) -> Growth:
     return out
 
 
+#: ``method="joint"``: a state-dependent row model replaces the closed-form constant constraint
+#: when its held-out eq. (10) is below this share of the closed form's (design notes, "Null
+#: spaces of any dimension (method='joint')")
+JOINT_SELECT_RATIO = 0.6
+
+
 @dataclass(frozen=True)
 class RowSelection:
     """Chooses the row model and ridge of every problem.
@@ -73,7 +79,12 @@ class RowSelection:
         return split_masks(data.B, data.N, self.val_frac, self.seed + 1, data.Uns, groups)
 
     def choose(
-        self, data: RowData, S_max: int, groups: Tensor | None, recorder: Recorder
+        self,
+        data: RowData,
+        S_max: int,
+        groups: Tensor | None,
+        recorder: Recorder,
+        reference: tuple[Tensor, Tensor] | None = None,
     ) -> tuple[Tensor, Tensor | None]:
         """``row_model="auto"``: per problem, the row model of the whole constraint (rank
         included) by held-out eq. (10), and with ``row_ridge="auto"`` the ridge of its
@@ -90,8 +101,14 @@ class RowSelection:
         (mixed_select_ratio, row_select_ratio)"). Deciding per constraint, not per row: one row
         of a rank-2 constraint is ill-posed, and its held-out eq. (10) says little about the
         constraint.
+
+        ``reference`` (``method="joint"``): ``(eq10 (B,), rank (B,))`` of the closed-form
+        constant constraint (:class:`~torch_constraints.learn.constant.ConstantRows`, its own
+        ``u_ns``) on the same split replaces the constant rows (:meth:`_choose_against`).
         """
         B, R = data.B, data.R
+        if reference is not None:
+            return self._choose_against(data, S_max, groups, recorder, *reference)
         ar = torch.arange(B, device=data.Uns.device)
         tr, va = self.split(data, groups)
         train = replace(data, weight=tr)
@@ -113,6 +130,42 @@ class RowSelection:
                 better = (rank >= 2) & (cand["val"] < self.mixed_select_ratio * ref)
             else:
                 better = cand["val"] < self.row_select_ratio * ref
+            choice = torch.where(better, int(model), choice)
+            e_best = torch.where(better, cand["val"], e_best)
+            if ridge is not None:
+                ridges = torch.where(better, ridge, ridges)
+        return choice, (ridges if self.row_ridge == "auto" else None)
+
+    def _choose_against(
+        self,
+        data: RowData,
+        S_max: int,
+        groups: Tensor | None,
+        recorder: Recorder,
+        e_ref: Tensor,
+        rank_ref: Tensor,
+    ) -> tuple[Tensor, Tensor | None]:
+        """:meth:`choose` against the closed form: a state-dependent model wins when its
+        held-out eq. (10) is below :data:`JOINT_SELECT_RATIO` of the closed form's (and lower by
+        ``rank_abs_tol`` per held-out point) with at most as many rows as the closed form reads
+        (at least one). Why the rank cap: eq. (10) with step 1's low-energy ``u_ns`` is small
+        for too many rows, so it does not compare ranks; a reading of none can hide a
+        state-dependent task of small motion, which one row may take."""
+        tr, va = self.split(data, groups)
+        train = replace(data, weight=tr)
+        floor = self.growth.rule.abs_tol * va.sum(-1)  # normalised units: mean ||u||^2 = 1
+        cap = rank_ref.clamp(min=1)
+        choice = torch.zeros(data.B, dtype=torch.long, device=data.Uns.device)
+        ridges = data.Uns.new_zeros(data.B)
+        e_best = e_ref
+        for model in (RowModel.MIXED, RowModel.RBF):
+            if model == RowModel.MIXED and (S_max < 2 or data.R <= 2):
+                continue
+            cand, ridge = self.grow_ridged(train, S_max, model, va, recorder)
+            rank = cand["active"].sum(1)
+            better = (
+                (cand["val"] < JOINT_SELECT_RATIO * e_best) & (cand["val"] < e_best - floor) & (rank <= cap)
+            )
             choice = torch.where(better, int(model), choice)
             e_best = torch.where(better, cand["val"], e_best)
             if ridge is not None:
