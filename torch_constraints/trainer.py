@@ -23,7 +23,7 @@ from .learn.constant import ConstantFit, ConstantRows
 from .learn.parallel import Fit, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
 from .learn.record import Recorder, TrainInfo
-from .learn.refine import JointRefit, hat_basis
+from .learn.refine import JointRefit, hat_basis, lstsq_weights
 from .learn.residuals import NullSpaceResidual
 from .learn.rows import RowData, RowFitter, RowModel
 from .learn.selection import RowSelection, merge
@@ -478,9 +478,8 @@ class Trainer:
 def _held_out_eq10(cf: ConstantFit, X: Tensor, Un: Tensor, tr: Tensor, va: Tensor) -> Tensor:
     """Eq. (10) ``(B,)`` on the points ``va`` of the closed form ``cf`` with ``u_ns``'s weights
     fitted on the points ``tr`` (index tensors)."""
-    Ub, S, Vh = hat_basis(cf.basis(X[:, tr]))
     Np = cf.projection()
-    W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un[:, tr] @ Np)) / S[..., None])
+    W = lstsq_weights(hat_basis(cf.basis(X[:, tr])), Un[:, tr] @ Np)
     Uc = cf.basis(X[:, va]) @ W
     return eq10(Uc, Un[:, va] - Uc, Np[:, None])
 

@@ -26,7 +26,7 @@ from torch import Tensor
 
 from ..basis import RBFBasis
 from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases, loo_residuals, pick_bases
-from .refine import REFINE_WIDTHS, hat_basis
+from .refine import REFINE_WIDTHS, hat_basis, lstsq_weights
 
 __all__ = ["ConstantFit", "ConstantRows", "predictability_spectrum", "null_dimension"]
 
@@ -141,8 +141,7 @@ class ConstantRows:
             fit = self.fit(
                 X[:, sub], Un[:, sub], None if groups is None else groups[sub.cpu()], S_max, min_rank
             )
-            Ub, S, Vh = hat_basis(fit.basis(X))
-            W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un @ fit.projection())) / S[..., None])
+            W = lstsq_weights(hat_basis(fit.basis(X)), Un @ fit.projection())
             return replace(fit, W=W)
         B, N, Q = Un.shape
         P = X.shape[-1]
@@ -172,13 +171,12 @@ class ConstantRows:
         pick = torch.nan_to_num(scores, nan=math.inf).argmin(0)
         basis = pick_bases(cands, pick)
         beta = basis(X)
-        Ub, S, Vh = hat_basis(beta)
         rho, V = predictability_spectrum(loo_residuals(beta, Un, groups), Un)
         rows = _rows(V, k)
         null = torch.arange(Q, device=Un.device)[None] >= (Q - k)[:, None]
         Vn = rows * null[..., None].to(Un.dtype)
         Nproj = Vn.transpose(1, 2) @ Vn
-        W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un @ Nproj)) / S[..., None])
+        W = lstsq_weights(hat_basis(beta), Un @ Nproj)
         return ConstantFit(Q - k, rows, basis, W, rho, ambiguous)
 
 

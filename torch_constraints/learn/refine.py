@@ -10,10 +10,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ..basis import RBFBasis, length_unit, normalised_gaussians
+from ..basis import RBFBasis
 from ..models import ConstraintModel, NullSpaceComponent
 from ..spherical import unit_to_angles
-from .predict import loo_residuals
+from .predict import candidate_bases, loo_residuals, pick_bases
 
 __all__ = ["JointRefit", "REFINE_WIDTHS"]
 
@@ -22,6 +22,13 @@ __all__ = ["JointRefit", "REFINE_WIDTHS"]
 #: the normalised basis near-polynomial, which smooth policies want; rougher ones want narrow
 #: widths (design notes, "Joint refit (refine='eq10')").
 REFINE_WIDTHS = (0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0)
+
+
+def lstsq_weights(hat: tuple[Tensor, Tensor, Tensor], Y: Tensor) -> Tensor:
+    """Least-squares weights ``W (B, M, Q)`` of ``Y (B, N, Q)`` on the basis whose
+    :func:`hat_basis` is ``hat``: ``W = V S^-1 Ub^T Y``."""
+    Ub, S, Vh = hat
+    return Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ Y) / S[..., None])
 
 
 def hat_basis(beta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -49,17 +56,7 @@ class JointRefit:
         :data:`REFINE_WIDTHS` times the mean distance between centres, for the grid and the
         cell-midpoint grid when ``M`` RBFs can form one (``P <= 2``, ``M = k**P``), else for
         step 1's placement. Yields ``(basis, beta)``."""
-        P = X.shape[-1]
-        grid = P <= 2 and round(M ** (1.0 / P)) ** P == M and self.centres != "kmeans"
-        for c in ("grid", "cells") if grid else (self.centres,):
-            base = RBFBasis.fit(X, M, c, seed=self.seed)
-            # one distance matrix per placement: the widths only rescale it
-            unit = length_unit(base.width)[:, None, None]
-            d2 = torch.cdist(base.scaled(X) / unit, base.scaled(base.centres) / unit).square()
-            for w in REFINE_WIDTHS:
-                cand = base.with_width(base.width * w)
-                beta = normalised_gaussians(d2, cand.width, unit)
-                yield cand, beta if bool(torch.isfinite(beta).all()) else cand(X)
+        yield from candidate_bases(X, (M,), self.centres, self.seed, REFINE_WIDTHS)
 
     def refit(
         self,
@@ -106,22 +103,18 @@ class JointRefit:
             cands.append(cand)
             scores.append(torch.nan_to_num((ev * low).sum(-1), nan=math.inf))
         pick = torch.stack(scores).argmin(0)  # per problem; ties: the first candidate
-        ar = torch.arange(B, device=Un.device)
-        best_basis = RBFBasis(
-            torch.stack([c.centres for c in cands])[pick, ar],
-            torch.stack([c.width for c in cands])[pick, ar],
-            torch.stack([c.scale for c in cands])[pick, ar],
-        )
+        best_basis = pick_bases(cands, pick)
         # The chosen basis (placed on the selection points, as step 1's) fitted on all points.
         beta = best_basis(X)
-        Ub, S, Vh = hat_basis(beta)
+        hat = hat_basis(beta)
+        Ub = hat[0]
         R = Un - Ub @ (Ub.transpose(1, 2) @ Un)
         C = R.transpose(1, 2) @ R
         vecs = torch.linalg.eigh(C)[1]  # ascending eigenvalues
         Vn = vecs * low[:, None, :].to(Un.dtype)
         Nproj = Vn @ Vn.transpose(1, 2)  # (B, Q, Q)
         # u_ns: the least-squares fit of N u on beta, W = V S^-1 Ub^T (U N).
-        W = Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ (Un @ Nproj)) / S[..., None])
+        W = lstsq_weights(hat, Un @ Nproj)
         t = todo[:, None, None]
         old = ns_model.basis
         basis = RBFBasis(
