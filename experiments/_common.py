@@ -21,7 +21,6 @@ import torch
 
 import torch_constraints as tc
 from torch_constraints import control
-from torch_constraints.objectives import eq6_residual
 
 if TYPE_CHECKING:  # imported where used: the toy scripts need no kinematics
     from torch_constraints.systems.ar10 import AR10Hand
@@ -149,6 +148,12 @@ def state_dependent_data():
 
     kw = dict(trials=20, constraint="state_dependent")
     return toy.generate("linear", 500, seed=21, **kw), toy.generate("linear", 500, seed=22, **kw)
+
+
+def learn_paper(*args, **kw) -> tc.LearnedConstraints:
+    """``learn_constraints`` with ``method="paper"``: the ablations investigate the paper's
+    steps (their results were made when it was the default; the default is now "joint")."""
+    return tc.learn_constraints(*args, method="paper", **kw)
 
 
 def warm_up() -> None:
@@ -285,46 +290,11 @@ def true_policy(arm: PlanarArm, selection: str, target: torch.Tensor):
 # ----------------------------------------------------------------- AR10 hand (§IV-C)
 AR10_N_TRAJ, AR10_N_STEPS = 100, 50
 AR10_M_NS, AR10_M_ROWS = 50, 50  # the paper's RBF counts for step 1 and for the rows (§IV-C)
-# select_points=None: model selection on all 5 000 points, as when these results were made
-# (the library's default now subsamples above 2 500 points).
-AR10_ALL = dict(select_points=None)
-#: The library as is; the step-1 setting of the restarts; the rows (``ar10.py``).
-AR10_DEFAULT = dict(ns_basis=AR10_M_NS, constraint_basis=AR10_M_ROWS, centres="kmeans", **AR10_ALL)
-AR10_STEP1 = dict(ns_basis=AR10_M_NS, centres="kmeans", ns_width=2.8, select_iter=100, **AR10_ALL)
-AR10_ROWS = dict(constraint_basis=AR10_M_ROWS, centres="kmeans", **AR10_ALL)
+#: The library as is, with the paper's basis sizes (``ar10.py``).
+AR10_DEFAULT = dict(ns_basis=AR10_M_NS, constraint_basis=AR10_M_ROWS, centres="kmeans")
 #: Generalisation rollouts: gain (the middle of the training range), steps (2x the training
 #: length, so that the middle finger, at 5 % per step, settles too), the 2 mm criterion.
 AR10_GAIN_NEW, AR10_ROLL_STEPS, AR10_CRIT = 2.0, 100, 2e-3
-#: Exact eq. (6) fits: relative cost within 10x of the best restart's, or below this.
-AR10_EQ6_EXACT = 1e-8
-
-
-def relative_eq6(U_ns: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
-    """Eq. (6) of ``U_ns (B, N, Q)`` over ``sum ||u||^2``, per problem."""
-    return eq6_residual(U_ns, U, 1e-12).square().sum(-1) / U.square().sum((-1, -2))
-
-
-def step1_restarts(train: Batch, groups, restarts: int):
-    """AR10 step 1 (``AR10_STEP1``) with seeds ``0..restarts-1``; per problem the exact fit
-    (eq. 6 within 10x of the best, or < AR10_EQ6_EXACT) of largest energy ``sum ||u~_ns||^2``.
-    Returns the chosen ``u~_ns`` at the training points, a function giving it at other points,
-    the chosen seeds and all fits' (energy, eq6) for the report."""
-    models, fits = [], []
-    for seed in range(restarts):
-        m = tc.learn_constraints(train.X, train.U, max_rank=0, groups=groups, seed=seed, **AR10_STEP1)
-        models.append(m)
-        fits.append(m.null_space_component(train.X))
-    F = torch.stack(fits)  # (K, B, N, Q)
-    cost = torch.stack([relative_eq6(f, train.U) for f in fits])  # (K, B)
-    energy = F.square().sum((-1, -2)) / train.U.square().sum((-1, -2))
-    exact = cost <= torch.clamp(10 * cost.min(0).values, min=AR10_EQ6_EXACT)
-    choice = torch.where(exact, energy, -math.inf).argmax(0)  # (B,)
-    ar = torch.arange(F.shape[1])
-
-    def predict(X: torch.Tensor) -> torch.Tensor:
-        return torch.stack([m.null_space_component(X) for m in models])[choice, ar]
-
-    return F[choice, ar], predict, choice, energy, cost
 
 
 def batched_projection(model, B: int):

@@ -3,11 +3,9 @@
 Per trial: 100 training and 100 test trajectories of 50 steps (``AR10Hand.generate``: the thumb
 tip moves to a random point of the remote's keypad on the temperature-*down* side, with a random
 gain; the middle finger moves in the null space to a comfort posture on the remote). Learning
-follows the paper: step 1 (eq. 6) with M = 50 k-means RBFs, then Algorithm 2 (rows from
-spherical angles, eq. 8/13) with M = 50 k-means RBFs, rank by eq. (10); validation splits hold
-out whole trajectories (``groups``). Two step-1 settings are compared (see the results file for
-why): the library's defaults, once; and ``ns_width=2.8, select_iter=100``, restarted with
-``--restarts`` seeds, keeping per trial the exact eq. (6) fit of largest energy.
+uses the library's defaults with the paper's basis sizes: one ``learn_constraints`` call per
+batch, step 1 (eq. 6) with M = 50 k-means RBFs, rows with M = 50 k-means RBFs, rank by eq.
+(10); validation splits hold out whole trajectories (``groups``).
 
 Then generalisation (Fig. 6, bottom row): a new task policy presses the temperature-*up*
 button, rolled out from the test start states under the learnt and the true constraints with
@@ -16,7 +14,7 @@ full Jacobian, filtered by N~), and the same for the *down* button (a training-t
 
 Writes ``experiments/results/ar10.md`` and ``experiments/results/ar10.png``.
 
-    python experiments/ar10.py [--trials 20] [--batch 5] [--restarts 3]
+    python experiments/ar10.py [--trials 20] [--batch 5]
 """
 
 from __future__ import annotations
@@ -31,13 +29,10 @@ import torch  # noqa: E402
 from _common import (  # noqa: E402
     AR10_CRIT,
     AR10_DEFAULT,
-    AR10_EQ6_EXACT,
     AR10_GAIN_NEW,
-    AR10_M_NS,
     AR10_N_STEPS,
     AR10_N_TRAJ,
     AR10_ROLL_STEPS,
-    AR10_ROWS,
     Batch,
     Timer,
     batched_projection,
@@ -47,7 +42,6 @@ from _common import (  # noqa: E402
     parse_args,
     result_path,
     rollouts,
-    step1_restarts,
     tips,
     warm_up,
     write,
@@ -80,12 +74,6 @@ FINGERS = ("index", "middle", "ring", "little")
 
 def finger_links(f: str) -> list[str]:
     return ["palm", f"{f}_proximal", f"{f}_intermediate", f"{f}_distal", f"{f}_tip"]
-
-
-def width_factor(model, train: Batch) -> torch.Tensor:
-    """(B,) the step-1 RBF width a model chose, as a factor of the mean distance between centres."""
-    base = tc.RBFBasis.fit(train.X, AR10_M_NS, "kmeans", seed=0).width
-    return model.state()["ns"]["width"] / base
 
 
 def errors(N_learnt, U_ns_learnt, test: Batch) -> dict[str, torch.Tensor]:
@@ -252,7 +240,6 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--batch", type=int, default=5, help="trials per batched call")
-    ap.add_argument("--restarts", type=int, default=3, help="step-1 seeds per trial")
     ap.add_argument("--out", default="ar10")
     # One thread: on a busy 2-core machine two intra-op threads made FK and the solvers up to
     # 10x slower (as tests/conftest.py notes); batching trials uses the core well enough.
@@ -266,33 +253,25 @@ def main(argv=None) -> None:
         f"data: {args.trials} x 2 sets of {AR10_N_TRAJ} x {AR10_N_STEPS} in {t_gen.seconds:.1f} s", flush=True
     )
     groups = trains[0].traj
-    res = {"default": [], "restarts": []}
-    sec = {"default": 0.0, "step1": 0.0, "rows": 0.0, "gen": 0.0}
-    picks, gens = [], []
+    res = {"default": []}
+    sec = {"default": 0.0, "gen": 0.0}
+    infos, gens = [], []
     for start in range(0, args.trials, args.batch):
         ids = range(start, min(start + args.batch, args.trials))
         B = len(ids)
         train, test = Batch([trains[i] for i in ids]), Batch([tests[i] for i in ids])
-        with Timer() as t0:  # the library as is: one call, step 1 with its defaults
-            m0 = tc.learn_constraints(train.X, train.U, groups=groups, **AR10_DEFAULT)
-        e0 = errors(m0.projection(test.X), m0.null_space_component(test.X), test)
-        res["default"].append({**e0, "rank": m0.ranks, "width": width_factor(m0, train)})
-        with Timer() as t1:
-            U_ns, predict, choice, energy, cost = step1_restarts(train, groups, args.restarts)
-        with Timer() as t2:
-            m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **AR10_ROWS)
-        e = errors(m.projection(test.X), predict(test.X), test)
-        res["restarts"].append({**e, "rank": m.ranks})
-        picks.append((choice, energy, cost))
+        with Timer() as t0:  # the library as is: one call, both steps
+            m = tc.learn_constraints(train.X, train.U, groups=groups, **AR10_DEFAULT)
+        e = errors(m.projection(test.X), m.null_space_component(test.X), test)
+        res["default"].append({**e, "rank": m.ranks})
+        infos.append(m.train_info)
         with Timer() as t3:
             gens.append(generalise(hand, m, test, B))
-        for k, t in (("default", t0), ("step1", t1), ("rows", t2), ("gen", t3)):
-            sec[k] += t.seconds
+        sec["default"] += t0.seconds
+        sec["gen"] += t3.seconds
         print(
-            f"trials {ids.start}-{ids.stop - 1}: default {t0.seconds:.0f} s ranks {m0.ranks.tolist()} "
-            f"NPPE med {g(e0['NPPE'].median())}; restarts {t1.seconds:.0f} + rows {t2.seconds:.0f} s "
-            f"ranks {m.ranks.tolist()} NPPE med {g(e['NPPE'].median())} (seeds {choice.tolist()}); "
-            f"rollouts {t3.seconds:.0f} s",
+            f"trials {ids.start}-{ids.stop - 1}: {t0.seconds:.0f} s ranks {m.ranks.tolist()} "
+            f"NPPE med {g(e['NPPE'].median())}; rollouts {t3.seconds:.0f} s",
             flush=True,
         )
     merged = {k: {m: torch.cat([e[m] for e in v]) for m in v[0]} for k, v in res.items()}
@@ -303,7 +282,7 @@ def main(argv=None) -> None:
     for name in gen:  # the figure's trajectories: trial 0 (first batch), test trajectory 0
         gen[name]["q_true"], gen[name]["q_learnt"] = gens[0][name]["q_true"], gens[0][name]["q_learnt"]
     figure(hand, gen, result_path(f"{args.out}.png"))
-    write(f"{args.out}.md", report(args, hand, merged, gen, picks, sec, t_gen.seconds))
+    write(f"{args.out}.md", report(args, hand, merged, gen, infos, sec, t_gen.seconds))
 
 
 def rank_counts(r: torch.Tensor) -> str:
@@ -344,29 +323,23 @@ def settings_table(hand: AR10Hand) -> str:
     return "\n".join(f"| {a} | {b} | {c} |" for a, b, c in rows)
 
 
-def report(args, hand, merged, gen, picks, sec, gen_seconds) -> str:
+def report(args, hand, merged, gen, infos, sec, gen_seconds) -> str:
     T = args.trials
     rows = []
-    labels = {
-        "default": 'library defaults, one call (step 1: `ns_width="auto"`, `select_iter=30`)',
-        "restarts": f"step 1: `ns_width=2.8, select_iter=100`, largest exact fit of {args.restarts} seeds",
-    }
+    labels = {"default": "library defaults, one call per batch"}
     for key, e in merged.items():
         ok = (e["rank"] == 2).double().mean().item()
         rows.append(
             f"| {labels[key]} | {fmt(e['NNCE'], 1)} | {fmt(e['NPPE'], 1)} | {fmt(e['NPOE'], 1)} "
             f"| {ok:.0%} | {rank_counts(e['rank'])} |"
         )
-    e, d0 = merged["restarts"], merged["default"]
+    e = merged["default"]
     rank_ok = (e["rank"] == 2).double().mean().item()
     nppe_med = e["NPPE"].median().item()
-    choice = torch.cat([p[0] for p in picks])
-    energy = torch.cat([p[1] for p in picks], 1)  # (K, T)
-    seed_counts = ", ".join(f"seed {k}: {int((choice == k).sum())}" for k in range(args.restarts))
-    wvals, wcnt = torch.unique(d0["width"].round(decimals=2), return_counts=True)
-    width_md = ", ".join(f"{v:g}: {int(c)}" for v, c in zip(wvals.tolist(), wcnt.tolist(), strict=True))
-    low = (energy < 0.9 * energy.max(0).values).double().mean(1)  # well below the best: partial fit
-    low_md = ", ".join(f"seed {k}: {v:.0%}" for k, v in enumerate(low.tolist()))
+    closed = int(sum(int(i.closed_form.sum()) for i in infos))
+    ambiguous = int(sum(int(i.ambiguous.sum()) for i in infos))
+    rho = torch.cat([i.predictability for i in infos])  # (T, 4) ascending
+    gap = (rho[:, 2] / rho[:, 1].abs().clamp_min(1e-16)).log10()
 
     def stat(x, unit=1e3):
         return f"{g(x.median() * unit)} / {g(x.max() * unit)}"
@@ -388,8 +361,6 @@ def report(args, hand, merged, gen, picks, sec, gen_seconds) -> str:
     bd, bu = (r.buttons[k] * 1e3 for k in ("down", "up"))
     thi = hand.thumb_on_face(torch.tensor(TARGET_ROTATE[1:]))[1][0, 0] * 1e3
     n_roll = len(gen["up"]["learnt"])
-    d_rank = (d0["rank"] == 2).double().mean().item()
-    n_bad = int((d0["rank"] != 2).sum())
 
     def mark(ok: bool) -> str:
         return "✓" if ok else "✗"
@@ -397,9 +368,9 @@ def report(args, hand, merged, gen, picks, sec, gen_seconds) -> str:
     face = f"x ∈ [{r.x[0] * 1e3:.0f}, {r.x[1] * 1e3:.0f}], z ∈ [{r.z[0] * 1e3:.0f}, {r.z[1] * 1e3:.0f}]"
     down = f"({bd[0]:.1f}, {bd[1]:.1f}, {bd[2]:.1f}) (`thumb_rotate` = {BUTTON_ROTATE['down']})"
     up = f"({bu[0]:.1f}, {bu[1]:.1f}, {bu[2]:.1f}) (`thumb_rotate` = {BUTTON_ROTATE['up']})"
-    cmd = f"python experiments/ar10.py --trials {T} --batch {args.batch} --restarts {args.restarts}"
+    cmd = f"python experiments/ar10.py --trials {T} --batch {args.batch}"
     cmd += f" --threads {args.threads}" if args.threads != 1 else ""
-    per_trial = (sec["step1"] + sec["rows"]) / T
+    per_trial = sec["default"] / T
     return f"""# AR10 hand (§IV-C, Fig. 6) — learnt task space of remote-control button pressing
 
 ![ar10](ar10.png)
@@ -422,14 +393,12 @@ See `torch_constraints/systems/ar10.py` for all choices.
 
 ## Learnt constraint (test data, {T} trials)
 
-| step 1 | NNCE | NPPE | NPOE | rank 2 | ranks (value: trials) |
+| setting | NNCE | NPPE | NPOE | rank 2 | ranks (value: trials) |
 |---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-Seconds for all {T} trials (CPU, batched {args.batch} per call): library defaults
-{sec["default"]:.0f} s (one call, both steps); step 1 with restarts {sec["step1"]:.0f} s, rows
-{sec["rows"]:.0f} s, i.e. {per_trial:.0f} s per trial; data generation {gen_seconds:.0f} s;
-rollouts {sec["gen"]:.0f} s.
+Seconds for all {T} trials (CPU, batched {args.batch} per call): learning {sec["default"]:.0f} s
+({per_trial:.0f} s per trial); data generation {gen_seconds:.0f} s; rollouts {sec["gen"]:.0f} s.
 
 ### Why the rank is 2, not 3
 
@@ -443,29 +412,23 @@ rows, so a correct Ã has 2 rows spanning the thumb joints; Ñ = I − Ã⁺Ã i
 whichever basis of that row space it found. Such an Ã is not A (3 rows, metres per radian);
 what matters, and what NPPE/NPOE measure, is N.
 
-### Why step 1 needs restarts here (a limitation of eq. 6 for this system)
+### Why the library's default (`method="joint"`) finds rank 2 here
 
-With N constant and separated (thumb | middle finger), eq. (6) has a whole family of exact
-solutions: for *any* projector P(x) inside the middle-finger plane, ũ = P(x) u satisfies
-ũ·(u − ũ) = 0 at every point, and it is a function of the state because the middle finger's
-motion u_mid = −(q_mid − q*_mid) is one (the thumb's is not: it depends on each trajectory's
-target and gain). The true u_ns = u_mid is the member of **largest energy**; P of rank 1 gives
-about half of it, and such a fit implies a rank-3 task space (thumb + one middle-finger
-direction) that explains the data exactly as well. The library ranks step-1 candidates by
-held-out eq. (6) and breaks ties by energy only within 1e-12 (normalised units); held-out scores
-of the exact family stall at 1e-12 .. 1e-9, and lower-energy members tend to score lower (their
-RBF error scales with their size), so the library's default step 1 can return a rank-1 or
-"partial" member — the first row of the table: rank ≠ 2 in {n_bad} of {T} trials, mean NNCE
-{g(d0["NNCE"].mean())} (a rank-1 member gives about 0.17).
-Workaround (this script only; no library change): step 1 with
-`ns_width=2.8`, the widest factor of the library's `"auto"` list (held-out eq. 6 on the training
-data made `"auto"` choose, in the first row's trials — factor: trials — {width_md}; the paper's
-width, the mean distance between centres, is factor 1) and `select_iter=100` (candidates
-converged further before they are ranked), run with seeds 0..{args.restarts - 1}; per trial the
-fit with relative training eq. (6) ≤ max(10 × best, {AR10_EQ6_EXACT:g}) and the **largest** Σ‖ũ‖² is
-kept (Occam: the largest null-space motion is the smallest task space). Chosen: {seed_counts}.
-Share of trials in which a seed's fit had < 90 % of the best energy (a partial or rank-1
-member): {low_md}. All these choices use training data only.
+With N constant and separated (thumb | middle finger), the null space is two-dimensional and
+eq. (6) has a whole family of exact solutions: for *any* projector P(x) inside the
+middle-finger plane, ũ = P(x) u satisfies ũ·(u − ũ) = 0 at every point, and it is a function
+of the state because the middle finger's motion u_mid = −(q_mid − q*_mid) is one (the thumb's
+is not: it depends on each trajectory's target and gain). P of rank 1 gives about half of the
+true u_ns and implies a rank-3 task space that explains the data exactly as well, so step 1
+alone cannot decide; with `method="paper"` (and model selection on all points) the same
+call returned rank 3 in 4 of 20 trials (design notes, "Null spaces of any dimension"). The
+default method first fits the constant closed form (`learn/constant.py`): it reads the null
+space off the predictability spectrum, the held-out share of the motion along each
+direction that the state does not predict. Here two directions are predictable (the middle
+finger) and two are not (the thumb): the
+closed form made the fit in {closed} of {T} trials (`train_info.closed_form`), ambiguous in
+{ambiguous}; the gap between the second and third spectrum values is 10^{g(gap.min())} at
+least (median 10^{g(gap.median())}). No step-1 estimate enters that reading.
 
 ## Generalisation: pressing the other button (form b)
 
@@ -490,7 +453,6 @@ end (learnt rollout) and ‖q_mid − q*_mid‖ (rad).
   (≥ 95 %): {mark(up_frac >= 0.95)}
 * middle finger at its comfort posture (tip within 2 mm) in {up_mid:.0%} of the ▲ rollouts:
   {mark(up_mid >= 0.95)}
-* for comparison, the library defaults: rank 2 in {d_rank:.0%}, NPPE median {g(d0["NPPE"].median())}
 
 The figure shows trial 0 from test trajectory 0's start state: the hand (links from the URDF's
 FK via `KinematicChain.transforms`; index, ring and little finger in light grey at the middle

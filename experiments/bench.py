@@ -250,7 +250,7 @@ def main(argv=None) -> None:
         _sync(dev)
     print(f"Table I, 150 trials in one call: {t_one.seconds:.2f} s")
     with Timer() as t_refined:  # the same with the joint refit of constant constraints
-        tc.learn_constraints(X1, U1, device=dev, refine="eq10")
+        tc.learn_constraints(X1, U1, device=dev, method="paper", refine="eq10")
         _sync(dev)
     print(f"Table I, 150 trials in one call, refine='eq10': {t_refined.seconds:.2f} s")
     t_whole = None

@@ -1,4 +1,4 @@
-"""Beyond the paper: the rank and the null space on general data, ``method="joint"``.
+"""Beyond the paper: the rank and the null space on general data, library defaults.
 
 Cases (issue 21): constant constraints with null spaces of dimension 1 to 5 (``P = Q``,
 ``b = 0.1 (r* − A x)``, targets per point or per trajectory; :func:`~torch_constraints.systems.
@@ -70,7 +70,7 @@ def arm_case(algorithm: int, trials: int):
 
 def fit(train, test, true_rank: int, options: dict):
     with Timer() as t:
-        model = tc.learn_constraints(train["X"], train["U"], method="joint", **options)
+        model = tc.learn_constraints(train["X"], train["U"], **options)
     e = tc.nppe(test["N"], model.projection(test["X"]), test["pi"], test["U"])
     return model.ranks, e, t.seconds, model.train_info
 
@@ -80,9 +80,10 @@ def row(name: str, true_rank: int, ranks, e, seconds: float, info) -> str:
     hist = ", ".join(f"{r}: {int((ranks == r).sum())}" for r in ranks.unique().tolist())
     ok = float((ranks == true_rank).double().mean())
     amb = int(info.ambiguous.sum()) if info.ambiguous is not None else 0
+    closed = int(info.closed_form.sum()) if info.closed_form is not None else 0
     return (
         f"| {name} | {true_rank} | {hist} | {100 * ok:.0f}% | {g(e.mean())} | {g(e.median())} | {amb} "
-        f"| {seconds / B:.2f} |"
+        f"| {closed} | {seconds / B:.2f} |"
     )
 
 
@@ -117,23 +118,30 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--cases", nargs="+", default=None, help="only cases whose name contains one of these")
+    ap.add_argument("--skip", nargs="+", default=(), help="leave out cases whose name contains one of these")
     args = parse_args(ap, argv, threads=2)
+    cmd = "".join(f" --{k} {' '.join(v)}" for k, v in (("cases", args.cases), ("skip", args.skip)) if v)
+    if args.trials != 10:
+        cmd += f" --trials {args.trials}"
     warm_up()
     lines = [
         "# General data — null spaces of any dimension, small task motions, mixed units",
         "",
-        '`tc.learn_constraints(X, U, method="joint")`, defaults otherwise (plus the data\'s '
+        '`tc.learn_constraints(X, U)` with the defaults (`method="joint"`; plus the data\'s '
         f"`groups` for trajectory data and Table II's basis sizes for the arm); the whole "
         f"pipeline, no true u_ns handed in. "
         f"{args.trials} trials per case, one batched call per case; NPPE (eq. 14) on a test set "
         f'of the same system (absolute, not ×10⁻²); "ambiguous": problems the library warned '
-        f"about (`train_info.ambiguous`). Made by `python experiments/general.py` ({machine()}).",
+        f'about (`train_info.ambiguous`); "closed form": problems whose fit the constant closed '
+        f"form made (`train_info.closed_form`; the rest are the paper's steps). Made by "
+        f"`python experiments/general.py{cmd}` ({machine()}).",
         "",
-        "| case | true rank | ranks (count) | correct | NPPE mean | NPPE median | ambiguous | s / fit |",
-        "|---|---|---|---|---|---|---|---|",
+        "| case | true rank | ranks (count) | correct | NPPE mean | NPPE median | ambiguous | closed form "
+        "| s / fit |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, make in cases(args.trials):
-        if args.cases and not any(c in name for c in args.cases):
+        if (args.cases and not any(c in name for c in args.cases)) or any(c in name for c in args.skip):
             continue
         train, test, true_rank, options = make()
         ranks, e, sec, info = fit(train, test, true_rank, options)

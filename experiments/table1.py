@@ -26,7 +26,8 @@ PAPER = {  # Table I, x 1e-2: NNCE, NPPE, NPOE
 }
 
 
-REFINED = {"refine": "eq10"}
+PAPER_METHOD = {"method": "paper"}  # Algorithm 2 as written (the default is method="joint")
+REFINED = {"method": "paper", "refine": "eq10"}
 
 
 def data(policy: str, trials: int, seed: int):
@@ -65,41 +66,50 @@ def main(argv=None) -> None:
     args = parse_args(ap, argv, threads=2)
     warm_up()
     rows, all_ok, n_trials = [], [], 0
-    configs = [(p, {}, "paper settings (M = 16)") for p in toy.POLICIES]
-    configs += [(p, REFINED, "M = 16, refine = eq10") for p in toy.POLICIES]
+    # the three policies' trials in one call per setting: defaults, the paper's method, refined
+    batched = {
+        "defaults (M = 16)": {},
+        "method = paper (M = 16)": PAPER_METHOD,
+        "M = 16, paper + refine = eq10": REFINED,
+    }
+    configs = [(p, opts, label) for label, opts in batched.items() for p in toy.POLICIES]
+    n_batched = len(configs)
     configs += [
         ("sinusoidal", {"ns_basis": 36}, "ns_basis = 36"),
         ("sinusoidal", {"ns_basis": "auto"}, "ns_basis = auto"),
         ("limit_cycle", {"objective": "eq10"}, "rows by eq. (10)"),
         ("limit_cycle", {"solver": "lbfgs"}, "solver = LBFGS"),
         ("sinusoidal", {"ns_basis": 49}, "ns_basis = 49"),
-        ("sinusoidal", {"ns_basis": 25, **REFINED}, "ns_basis = 25, refine = eq10"),
-        ("sinusoidal", {"ns_basis": 49, **REFINED}, "ns_basis = 49, refine = eq10"),
+        ("sinusoidal", {"ns_basis": 25, **REFINED}, "ns_basis = 25, paper + refine = eq10"),
+        ("sinusoidal", {"ns_basis": 49, **REFINED}, "ns_basis = 49, paper + refine = eq10"),
     ]
     # the refined larger bases on the data of the "ns_basis = 49" row (a paired comparison)
     seeds = {len(configs) - 2: 70, len(configs) - 1: 70}
-    paper_runs, total = run_paper_settings(args.trials)
-    refined_runs, total_refined = run_paper_settings(args.trials, **REFINED)
-    refined_ok = []
+    runs = {label: run_paper_settings(args.trials, **opts) for label, opts in batched.items()}
+    ok_of = {label: [] for label in batched}
     for i, (policy, options, label) in enumerate(configs):
         # LBFGS solves one problem at a time (see the README): 10 trials keep this script short.
-        trials = args.trials if i < 6 else min(args.trials, 10 if options.get("solver") == "lbfgs" else 50)
-        if i < 3:  # one call for the three policies: the seconds are shared out per trial
-            (errors, ok), seconds = paper_runs[policy], total * trials / (3 * args.trials)
-            all_ok.append(ok)
-            n_trials += trials
-        elif i < 6:
-            (errors, ok), seconds = refined_runs[policy], total_refined * trials / (3 * args.trials)
-            refined_ok.append(ok)
+        trials = (
+            args.trials if i < n_batched else min(args.trials, 10 if options.get("solver") == "lbfgs" else 50)
+        )
+        if i < n_batched:  # one call for the three policies: the seconds are shared out per trial
+            out, total = runs[label]
+            (errors, ok), seconds = out[policy], total * trials / (3 * args.trials)
+            ok_of[label].append(ok)
+            if i < 3:
+                n_trials += trials
         else:
-            # seeds of the variants as before the refine rows were added (i - 3)
-            errors, ok, seconds = run(policy, trials, seed=seeds.get(i, 10 * (i - 3)), **options)
+            # seeds of the variants as before the batched rows were added (i - 6)
+            errors, ok, seconds = run(policy, trials, seed=seeds.get(i, 10 * (i - 6)), **options)
         paper = PAPER[policy] if i < 3 else ("", "", "")
         print(f"{policy:12s} {label:24s} NPPE {fmt(errors['NPPE'])}  rank ok {ok:.0%}  {seconds:.2f} s")
         rows.append(
             f"| {policy} | {label} | {fmt(errors['NNCE'])} | {paper[0]} | {fmt(errors['NPPE'])} | {paper[1]} "
             f"| {fmt(errors['NPOE'])} | {paper[2]} | {ok:.0%} | {seconds / trials * 1e3:.1f} |"
         )
+    labels = list(batched)
+    total, total_paper, total_refined = (runs[k][1] for k in labels)
+    all_ok, paper_ok, refined_ok = (ok_of[k] for k in labels)
     # The same code on a state-dependent constraint: a(x) at the angle pi/3 + 0.6 x1 + 0.4 x2.
     sd_rows = []
     train, test = state_dependent_data()
@@ -118,24 +128,28 @@ def main(argv=None) -> None:
 Test-set errors ×10⁻², **mean ± s.d. (median)** over {args.trials} trials per policy (150 training,
 150 test points each; a new constraint angle θ ~ U(0, π) per trial). "Paper" columns are the
 paper's Table I (mean ± s.d.). Default options unless stated: `ns_basis=16`,
-`constraint_basis=16` (4×4 grid), rows fitted by eq. (8) (the last refined by eq. 10), rank by eq. (10),
-Levenberg–Marquardt. Made by `python experiments/table1.py` ({machine()}).
+`constraint_basis=16` (4×4 grid), `method="joint"` (the paper's steps, then the constant
+closed form where it explains the data), rows fitted by eq. (8) (the last refined by eq. 10),
+rank by eq. (10), Levenberg–Marquardt. Made by `python experiments/table1.py` ({machine()}).
 
 | π | setting | NNCE | paper | NPPE | paper | NPOE | paper | correct rank | ms / trial |
 |---|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-The three paper-setting rows ({n_trials} trials) took **{total:.2f} s** in all (one batched call
+The three default rows ({n_trials} trials) took **{total:.2f} s** in all (one batched call
 of {n_trials} independent problems: the errors of one call per policy, to every digit printed
 here), correct rank in **{sum(all_ok) / len(all_ok):.1%}** of them.
 "ms / trial" is the wall time of the batched call divided by the number of trials.
 
-"refine = eq10" (`refine="eq10"`, also one call for the {n_trials} trials: **{total_refined:.2f} s**,
-correct rank in {sum(refined_ok) / len(refined_ok):.1%}): the same steps 1–3, then every problem
-whose constraint came out constant is refitted by eq. (10) minimised *jointly* over ũ_ns (still
-16 RBFs, 4 × 4; width and edge-to-edge or cell-midpoint grid chosen by leave-one-out eq. 10) and
-the constant Ã, in closed form, at the rank step 3 chose. Not Algorithm 2 as written (ũ_ns of
-eq. 6 first, rows after), but the same model and the paper's own combined objective (§III-B).
+"method = paper": Algorithm 2 as written (step 1 by eq. 6, rows by eq. 8, rank by eq. 10;
+one call, **{total_paper:.2f} s**, correct rank in {sum(paper_ok) / len(paper_ok):.1%}).
+"paper + refine = eq10" (`method="paper", refine="eq10"`, one call: **{total_refined:.2f} s**,
+correct rank in {sum(refined_ok) / len(refined_ok):.1%}): the paper's steps 1–3, then every
+problem whose constraint came out constant is refitted by eq. (10) minimised *jointly* over
+ũ_ns (16 RBFs, 4 × 4; width and placement by leave-one-out eq. 10) and the constant Ã, in
+closed form, at the rank step 3 chose. The default differs from it in reading the rank off
+the predictability spectrum (held-out residuals of u on the state; `learn/constant.py`) and in
+choosing the basis size too, not only the width.
 
 ## A state-dependent constraint, same code
 

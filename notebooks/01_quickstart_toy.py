@@ -212,30 +212,39 @@ for name, kw in (("default row search", {}), ("state_dependent=False", {"state_d
     )
 
 # %% [markdown]
-# ## The sinusoidal policy: a joint refit by eq. (10)
+# ## The sinusoidal policy: the closed form (the default) and the paper's steps
 #
 # Table I's hardest policy is the sinusoid: with 16 RBFs, eq. (6) learns $\tilde u_{ns}$ with a
 # small *rotation* of the whole field (eq. 6 barely penalises it), and Algorithm 2's row
-# follows. `refine="eq10"` re-estimates every constant constraint found by steps 1–3 together
-# with $\tilde u_{ns}$, by minimising eq. (10) jointly: for a constant projector
-# eq. (10) $= \sum_n \lVert \tilde N u_n - \tilde u_{ns,n}\rVert^2$, whose minimum over
-# $\tilde u_{ns} = W^\top\beta$ is a least-squares fit, leaving $\tilde N$ as the bottom
-# eigenvectors of $U^\top (I - H) U$ ($H$ the hat matrix of $\beta$). The RBF width and the
-# grid's placement are chosen per problem by leave-one-out eq. (10); the rank stays step 3's.
+# follows. The default `method="joint"` first fits a constant constraint jointly with
+# $\tilde u_{ns}$ in closed form: for a constant projector eq. (10)
+# $= \sum_n \lVert \tilde N u_n - \tilde u_{ns,n}\rVert^2$, whose minimum over
+# $\tilde u_{ns} = W^\top\beta$ is a least-squares fit; the null space is where the state
+# predicts $u$ (held-out residuals, the *predictability spectrum*). Where that explains the
+# data it replaces constant rows. `method="paper"` runs Algorithm 2 as written;
+# `refine="eq10"` (an option of the paper's method) refits its constant constraints at the
+# rank step 3 chose.
 
 # %%
 sin = toy.generate("sinusoidal", n_points=150, trials=50, seed=2)
 sin_test = toy.generate("sinusoidal", n_points=150, trials=50, seed=3, theta=sin.theta)
-for refine in ("none", "eq10"):
+for label, kw in (
+    ("default (joint)", {}),
+    ("method='paper'", {"method": "paper"}),
+    ("paper + refine", {"method": "paper", "refine": "eq10"}),
+):
     t0 = time.perf_counter()
-    m = tc.learn_constraints(sin.X, sin.U, refine=refine)
+    m = tc.learn_constraints(sin.X, sin.U, **kw)
     secs = time.perf_counter() - t0
     v = tc.evaluate(m, sin_test.X, sin_test.U, N=sin_test.N, pi=sin_test.pi)["NPPE"] * 100
     print(
-        f"refine={refine!r:7s} {secs:.1f} s, rank 1: {(m.ranks == 1).double().mean():.0%}, "
+        f"{label:16s} {secs:.1f} s, rank 1: {(m.ranks == 1).double().mean():.0%}, "
         f"NPPE ×10⁻² median {v.median():.3g} (mean {v.mean():.3g}; paper 0.011 ± 0.017)"
     )
-print("refitted problems:", int(m.train_info.refined.sum()), "of", len(m))
+    if "refine" in kw:
+        print("refitted problems:", int(m.train_info.refined.sum()), "of", len(m))
+    elif not kw:
+        print("made by the closed form:", int(m.train_info.closed_form.sum()), "of", len(m))
 
 # %% [markdown]
 # ## Save and load

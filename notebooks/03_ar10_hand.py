@@ -94,14 +94,18 @@ print("learnt Ñ at a test state:\n", model.projection(test.X[:1])[0])
 torch.set_printoptions(precision=4, sci_mode=None)
 
 # %% [markdown]
-# **Caveat (step 1).** For this hand eq. (6) has a whole family of exact solutions: any projection
-# of $u$ inside the middle-finger plane fits every point. The true $u_{ns}$ is the member of largest
-# energy; a partial member makes the data look like a rank-3 task space. With less data than here
-# (30 trajectories, same settings) the library's default step 1 returned such a member and the
-# rank came out 3. The experiment script guards against it (wider RBFs, several seeds, the exact
-# fit of largest energy): see "Why step 1 needs restarts" in
-# [`ar10.md`](../experiments/results/ar10.md).
-#
+# **Why rank 2 (step 1 alone cannot decide).** For this hand eq. (6) has a whole family of exact
+# solutions: any projection of $u$ inside the middle-finger plane fits every point. The true
+# $u_{ns}$ is the member of largest energy; a partial member makes the data look like a rank-3
+# task space, and the paper's steps (`method="paper"`) sometimes return it. The default
+# `method="joint"` reads the null space off the data's *predictability spectrum* instead (which
+# directions of $u$ the state predicts): two here, the middle finger's.
+
+# %%
+print("made by the closed form:", bool(model.train_info.closed_form[0]))
+print("predictability spectrum:", model.train_info.predictability[0])
+
+# %% [markdown]
 # ## Press the other button
 #
 # A new task policy drives the thumb tip to the ▲ (temperature up) button, 100 steps from every

@@ -428,6 +428,7 @@ def test_learn_constraints_property(spec):
         note(f"{name}: {type(A).__name__} {getattr(A, 'dtype', '')} {tuple(getattr(A, 'shape', ()))}")
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)  # e.g. torch's non-writable numpy warning
+        warnings.simplefilter("ignore", tc.AmbiguousRankWarning)  # random data may not decide
         with time_limit(EXAMPLE_SECONDS, "learn_constraints"):
             try:
                 model = tc.learn_constraints(X, U, **kw)

@@ -90,13 +90,15 @@ def test_fit_csv(toy_model):
 def test_fit_refine_eq10(data, tmp_path, capsys):
     """``--refine eq10`` reaches the library's option: the saved model is the refitted one."""
     out = tmp_path / "refined.pt"
-    rc, _, err = call(capsys, "fit", data / "toy.csv", "--out", out, *TOY_OPTS, "--refine", "eq10")
+    rc, _, err = call(
+        capsys, "fit", data / "toy.csv", "--out", out, *TOY_OPTS, "--refine", "eq10", "--method", "paper"
+    )
     assert rc == 0, err
     meta = json.loads((tmp_path / "refined.pt.json").read_text())
     assert meta["options"]["refine"] == "eq10" and tc.load(out).config["refine"] == "eq10"
     rec = tc.io.read_recording(data / "toy.csv")
     X, U = torch.as_tensor(rec.X), torch.as_tensor(rec.U)
-    want = tc.learn_constraints(X, U, ns_basis=9, constraint_basis=4, refine="eq10")
+    want = tc.learn_constraints(X, U, ns_basis=9, constraint_basis=4, refine="eq10", method="paper")
     assert torch.allclose(tc.load(out).projection(X), want.projection(X), atol=1e-12)
     assert call(capsys, "fit", data / "toy.csv", "--out", out, "--refine", "joint")[0] == 2
 

@@ -23,6 +23,7 @@ ABLATIONS = (
     "fig5_ensemble",
     "fig5_sensitivity",
     "learnt_policy",
+    "local_spectrum",
     "refine_noise",
     "row_ridge",
     "sinusoidal_span",

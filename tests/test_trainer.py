@@ -137,8 +137,9 @@ def test_same_seed_bitwise_identical(case):
         assert torch.equal(getattr(a, f)(Xe), getattr(b, f)(Xe)), f
     if case == "alg1":
         assert torch.equal(a.selection(Xe), b.selection(Xe))
-    # and a different seed is a different computation (the seed is used)
-    c = tc.learn_constraints(X, U, **dict(kw, seed=6))
+    # and a different seed is a different computation (the seed is used; compared on the
+    # paper's path: the default's closed form on a grid basis makes no random choice)
+    a, c = (tc.learn_constraints(X, U, **dict(kw, seed=s, method="paper")) for s in (5, 6))
     assert not all(
         torch.equal(x, y) for x, y in zip(a.state()["ns"].values(), c.state()["ns"].values(), strict=True)
     )
@@ -189,7 +190,8 @@ def test_points_with_zero_null_space_or_task_part():
 def test_scale_invariance_mm():
     """X and U in mm (x 1000) instead of m: the same rank and test NPPE (tolerance: within a
     factor 2 or 1e-6 absolute; measured equal to 8 digits), and the same projections
-    (atol 1e-6). Also X alone and U alone."""
+    (atol 1e-6). Also X alone and U alone. u_ns: the same to within the estimate's own error
+    (near-tied basis candidates of the closed form can swap with the rounding of the scale)."""
     tr = toy.generate("limit_cycle", 150, seed=1)[0]
     te = toy.generate("limit_cycle", 200, seed=2, theta=tr.theta)[0]
     m = tc.learn_constraints(tr.X, tr.U)
@@ -202,8 +204,9 @@ def test_scale_invariance_mm():
         e_mm = float(nppe(te.N, Nmm, te.pi, te.U))
         assert abs(e_mm - e) <= max(1e-6, e), (sx, su, e, e_mm)
         assert torch.allclose(Nmm, Nm, atol=1e-6)
-        ns = mm.null_space_component(te.X * sx) / su
-        assert torch.allclose(ns, m.null_space_component(te.X), atol=1e-5)
+        ns, ns1 = mm.null_space_component(te.X * sx) / su, m.null_space_component(te.X)
+        err = float((ns1 - te.u_ns).abs().max())
+        assert float((ns - ns1).abs().max()) <= max(1e-5, 2 * err)
 
 
 def test_float32_accuracy():

@@ -123,10 +123,10 @@ def refine():
     out = {}
     with _threads(1):
         tr, te = _toy("sinusoidal", 150, 5, 9)
-        m = tc.learn_constraints(tr.X, tr.U, refine="eq10")
+        m = tc.learn_constraints(tr.X, tr.U, refine="eq10", method="paper")
         out.update({f"plain.{k}": v for k, v in _outputs(m, te.X).items()})
         groups = torch.arange(150) // 10
-        m = tc.learn_constraints(tr.X, tr.U, refine="eq10", groups=groups, ns_basis=25)
+        m = tc.learn_constraints(tr.X, tr.U, refine="eq10", method="paper", groups=groups, ns_basis=25)
         out.update({f"groups.{k}": v for k, v in _outputs(m, te.X).items()})
     return out
 
@@ -139,9 +139,11 @@ def state_dependent_ridge_auto():
         te = toy.generate("linear", 300, trials=3, seed=22, **kw)
         out = {
             f"auto.{k}": v
-            for k, v in _outputs(tc.learn_constraints(tr.X, tr.U, row_ridge="auto"), te.X).items()
+            for k, v in _outputs(
+                tc.learn_constraints(tr.X, tr.U, row_ridge="auto", method="paper"), te.X
+            ).items()
         }
-        m = tc.learn_constraints(tr.X, tr.U, row_ridge="auto", row_model="rbf")
+        m = tc.learn_constraints(tr.X, tr.U, row_ridge="auto", method="paper", row_model="rbf")
         out.update({f"rbf.{k}": v for k, v in _outputs(m, te.X).items()})
         m = tc.learn_constraints(tr.X, tr.U, row_ridge=1e-4, ns_basis=25)
         out.update({f"fixed.{k}": v for k, v in _outputs(m, te.X).items()})
@@ -180,7 +182,9 @@ def arm_ridges():
     out = {}
     with _threads(1):
         X, U, groups, Xt = _arm_batch(seeds=(11,))
-        m = tc.learn_constraints(X, U, groups=groups, ns_basis=40, constraint_basis=20, row_ridge="auto")
+        m = tc.learn_constraints(
+            X, U, groups=groups, ns_basis=40, constraint_basis=20, row_ridge="auto", method="paper"
+        )
         out.update({f"auto.{k}": v for k, v in _outputs(m, Xt).items()})
         m = tc.learn_constraints(
             X[:1], U[:1], groups=groups, ns_basis=40, constraint_basis=20, row_ridge=1e-4
@@ -270,7 +274,9 @@ def logged():
     """A run with a tensorboard writer: the solver histories the trainer records."""
     with _threads(1), tempfile.TemporaryDirectory() as d:
         tr, te = _toy("sinusoidal", 150, 2, 29)
-        m = tc.learn_constraints(tr.X, tr.U, log_dir=d, run_name="snap", row_ridge="auto", refine="eq10")
+        m = tc.learn_constraints(
+            tr.X, tr.U, log_dir=d, run_name="snap", row_ridge="auto", refine="eq10", method="paper"
+        )
         out = _outputs(m, te.X)
         arm, tra, tea = _arm("xz", 8, 31)
         m = tc.learn_constraints(
@@ -333,7 +339,16 @@ def main(argv=None) -> int:
     ap.add_argument("mode", choices=("save", "compare", "list"))
     ap.add_argument("file", nargs="?")
     ap.add_argument("--cases", default=None, help="comma-separated case names (default: all)")
+    ap.add_argument(
+        "--method",
+        default=None,
+        help="the method of every fit that names none (e.g. 'paper', to compare with snapshots "
+        "taken when it was the default)",
+    )
     args = ap.parse_args(argv)
+    if args.method is not None:
+        fit = tc.learn_constraints
+        tc.learn_constraints = lambda *a, **kw: fit(*a, **{"method": args.method, **kw})
     if args.mode == "list":
         print("\n".join(CASES))
         return 0

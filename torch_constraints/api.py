@@ -92,9 +92,9 @@ def learn_constraints(
             (design notes, "Joint refit (refine='eq10')"); ``model.train_info.refined`` says
             which problems were refitted. An option of ``method="paper"``.
         **trainer_options: further :class:`~torch_constraints.trainer.Trainer` options, among
-            them ``method``: ``"paper"`` (default: the paper's steps as written) or ``"joint"``
-            (constant constraints of any null-space dimension, ``u~_ns`` and the rank in closed
-            form, a warning when the data do not decide the rank).
+            them ``method``: ``"joint"`` (default: the paper's steps, then constant constraints
+            of any null-space dimension, ``u~_ns`` and the rank in closed form, a warning when
+            the data do not decide the rank) or ``"paper"`` (the paper's steps as written).
 
     Returns:
         a :class:`LearnedConstraints`.

@@ -437,8 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument(
         "--method",
         choices=METHODS,
-        default="paper",
-        help="'joint': constant constraints of any null-space dimension in closed form (u~_ns, rows, rank)",
+        default="joint",
+        help="'joint' (default): constant constraints of any null-space dimension in closed form "
+        "(u~_ns, rows, rank); 'paper': the paper's steps as written (needed by --refine eq10)",
     )
     f.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     f.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")

@@ -19,7 +19,7 @@ from torch import Tensor
 
 from .basis import RBFBasis
 from .choices import CENTRES, METHODS, OBJECTIVES, REFINES, check_choice
-from .learn.constant import ConstantFit, ConstantRows
+from .learn.constant import EXPLAINED_MAX, ConstantFit, ConstantRows
 from .learn.parallel import Fit, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
 from .learn.record import Recorder, TrainInfo
@@ -125,21 +125,23 @@ class Trainer:
             :data:`~torch_constraints.learn.parallel.SPLIT_MIN_PROBLEMS` problems per thread,
             else ``1``. Torch's thread count is lowered for the call and restored after (design
             notes, "Threads: splitting a batch").
-        method: ``"paper"`` (default: the steps above as written) or ``"joint"``.
-            ``"joint"``: the paper's fit (its row model chosen against the closed form below:
-            :meth:`~torch_constraints.learn.selection.RowSelection.choose`), then every
-            Algorithm-2 problem whose rows came out
-            constant (or whose rank is above the closed form's clear reading) refitted by
-            :class:`~torch_constraints.learn.constant.ConstantRows` — ``u_ns``, the constant
-            rows and the rank jointly in closed form, right for null spaces of any dimension;
-            an :class:`AmbiguousRankWarning` when the data do not clearly decide the rank
-            (design notes, "Null spaces of any dimension (method='joint')").
+        method: ``"joint"`` (default) or ``"paper"`` (the steps above as written).
+            ``"joint"``: first :class:`~torch_constraints.learn.constant.ConstantRows` — a
+            constant constraint, ``u_ns`` and the rank jointly in closed form, right for null
+            spaces of any dimension. Where it explains the data
+            (:meth:`~torch_constraints.learn.constant.ConstantFit.explains`), the paper's fit
+            chooses its row model against it and it replaces constant rows (or more rows than
+            it clearly reads); elsewhere the fit is the paper's. An
+            :class:`AmbiguousRankWarning` when the data do not clearly decide the rank (design
+            notes, "Null spaces of any dimension (method='joint')"). With a given ``u_ns``,
+            candidate rows or ``max_rank=0`` the paper's steps run as written.
         refine: ``"none"`` (default: Algorithm 2 as written) or ``"eq10"``: after the rank is
             chosen, every problem whose kept rows are all constant (Alg. 2, ``u_ns`` learnt by
             step 1, rank between 1 and ``Q - 1``) is refitted by minimising eq. (10) jointly
             over ``u_ns`` (the same number of RBFs) and the constant ``A``, in closed form
             (:class:`~torch_constraints.learn.refine.JointRefit`; design notes, "Joint refit
-            (refine='eq10')"); ``train_info.refined`` says which problems were refitted.
+            (refine='eq10')"); ``train_info.refined`` says which problems were refitted. An
+            option of ``method="paper"``.
     """
 
     def __init__(
@@ -173,17 +175,18 @@ class Trainer:
         trace: bool = False,
         workers: int | str = "auto",
         refine: str = "none",
-        method: str = "paper",
+        method: str = "joint",
     ):
         check_choice("method", method, METHODS)
         if method == "joint" and row_ridge == "auto":
             raise ValueError(
-                "row_ridge='auto' is a selection of method='paper'; give a number with method='joint'"
+                "row_ridge='auto' is a selection of method='paper': pass method='paper' with it, "
+                "or give a number"
             )
         if method == "joint" and refine != "none":
             raise ValueError(
-                "refine='eq10' is an option of method='paper': the joint method's constant rows are "
-                "the joint eq. (10) minimum already"
+                "refine='eq10' is an option of method='paper' (pass method='paper' with it): the "
+                "default method='joint' already fits constant rows and u_ns jointly by eq. (10)"
             )
         check_choice("centres", centres, CENTRES)
         check_choice("objective", objective, OBJECTIVES)
@@ -416,34 +419,44 @@ class Trainer:
 
     # ------------------------------------------------------------------ method="joint"
     def _fit_joint(self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, progress: bool) -> Fit:
-        """:meth:`fit` of ``method="joint"`` for one part of the batch: the paper's fit (its
-        row model chosen against the closed form's held-out eq. 10), then
-        every Algorithm-2 problem whose kept rows are all constant (rank 0 included), or whose
-        rank is above the closed form's clear reading, refitted by
-        :class:`~torch_constraints.learn.constant.ConstantRows`: ``u_ns``, the rows and the
-        rank jointly in closed form, the rank read off the predictability spectrum. Why: eq. (6)
-        determines ``u_ns`` only for a one-dimensional null space (design notes, "Null spaces
-        of any dimension")."""
+        """:meth:`fit` of ``method="joint"`` for one part of the batch. First the closed form
+        (:class:`~torch_constraints.learn.constant.ConstantRows`: a constant constraint,
+        ``u_ns`` and the rank jointly, the rank read off the predictability spectrum). Where it
+        explains the data (:meth:`~torch_constraints.learn.constant.ConstantFit.explains`), the
+        paper's fit chooses its row model against it, and the closed form replaces the fit if
+        the kept rows are all constant (rank 0 included) or more than its clear reading. Where
+        it does not, the fit is the paper's. Why: eq. (6) determines ``u_ns`` only for a
+        one-dimensional null space, while for a state-dependent constraint step 1's ``u_ns``
+        is the better estimate (design notes, "Null spaces of any dimension")."""
         B, N, Q = U.shape
         Un, scale = normalise(U)
         sub = selection_points(N, self.select_points, self.seed, self.groups, U.device)
         S_max = self._max_rank(Q, Q)
+        # max_rank=0 asks for step 1 alone (eq. 6 as the paper writes it); Alg. 1 has its rows
+        if Phi is not None or S_max == 0:
+            fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, progress)
+            fit.info.method = "joint"
+            return fit
+        cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub)
+        use = cf.explains()
         reference = None
-        if Phi is None and self.row_model == "auto" and self.constraint_basis != 1 and S_max > 0:
-            reference = self._closed_form_reference(stages, X, Un, sub, S_max)
+        if self.row_model == "auto" and self.constraint_basis != 1 and bool(use.any()):
+            reference = (*self._closed_form_reference(stages, X, Un, sub, S_max), use)
         fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, progress, reference)
         info = fit.info
         info.method = "joint"
-        info.predictability = U.new_full((B, Q), math.nan)
-        info.ambiguous = torch.zeros(B, dtype=torch.bool, device=U.device)
-        if Phi is not None or fit.ns is None:
-            return fit
-        cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub)
+        info.predictability = cf.rho
         # the closed form replaces constant rows, and state-dependent ones where it clearly
         # reads fewer task dimensions, but some (the paper's rows then took null motion for a
         # task; a reading of none can be a state-dependent task of small motion)
         fewer = ~cf.ambiguous & (cf.rank >= 1) & (cf.rank < fit.constraint.active.sum(1))
-        todo = (info.row_kind == 0).all(1) | fewer  # all() of no rows is True
+        constant = (info.row_kind == 0).all(1)  # all() of no rows is True
+        todo = use & (constant | fewer)
+        info.closed_form = todo
+        # the reading matters where the closed form made the fit, or where the paper's rows
+        # are constant and some constant reading explains the data (a direction predictable
+        # to EXPLAINED_MAX): e.g. a null direction the spectrum cannot tell from a task
+        info.ambiguous = cf.ambiguous & (todo | (constant & (cf.rho[:, 0] <= EXPLAINED_MAX)))
         if not bool(todo.any()):
             return fit
         cns = NullSpaceComponent(cf.basis, cf.W, scale)
@@ -459,8 +472,6 @@ class Trainer:
         cost = NullSpaceResidual(Un)(Uc, slice(None)).square().sum((-1, -2))
         info.ns_cost = torch.where(todo, cost, info.ns_cost)
         info.row_kind = row_kind
-        info.predictability = torch.where(todo[:, None], cf.rho, info.predictability)
-        info.ambiguous = todo & cf.ambiguous
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
 
     def _closed_form_reference(self, stages: _Stages, X, Un, sub, S_max: int) -> tuple[Tensor, Tensor]:

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import torch
 
-import torch_constraints as tc
 from torch_constraints import control
 from torch_constraints.ensemble import ConstraintEnsemble
 from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
@@ -34,6 +33,7 @@ from _common import (  # noqa: E402
     FIG5_SEED,
     Timer,
     learn_fig5,
+    learn_paper,
     machine,
     parse_args,
     rollout_targets,
@@ -92,7 +92,7 @@ def main(argv=None) -> None:
                 cos = (U_ns * null).sum(-1).abs() / U_ns.norm(dim=-1).clamp_min(1e-300)
                 err = torch.arccos(cos.clamp(max=1.0)).median()
                 for row_model in ("auto", "rbf"):
-                    m = tc.learn_constraints(
+                    m = learn_paper(
                         train.X, train.U, null_space_component=U_ns, constraint_basis=50,
                         centres="kmeans", groups=train.traj, row_model=row_model,
                     )  # fmt: skip

@@ -32,6 +32,7 @@ from _common import (  # noqa: E402
     FIG5_SEED,
     Timer,
     g,
+    learn_paper,
     learnt_policy,
     machine,
     parse_args,
@@ -69,13 +70,13 @@ def main(argv=None) -> None:
 
             traj_true = control.rollout(start, true_policy(arm, sel, targets), ARM_N_STEPS, arm.dt)
             far = torch.cdist(traj_true[1], train.X).min(1).values.max()
-            base = tc.learn_constraints(
+            base = learn_paper(
                 train.X, train.U, ns_basis=100, constraint_basis=50, centres="kmeans", groups=train.traj
             )
             uns_train, uns_test = base.null_space_component(train.X), base.null_space_component(test.X)
             for label, kw in SETTINGS:
                 opts = dict(null_space_component=uns_train, centres="kmeans", groups=train.traj, **kw)
-                model = tc.learn_constraints(train.X, train.U, **opts)
+                model = learn_paper(train.X, train.U, **opts)
                 N_l = model.projection(test.X)
                 e10 = eq10(uns_test, test.U - uns_test, N_l) / test.U.square().sum()
                 nppe = tc.nppe(test.N, N_l, test.pi, test.U) * 100
@@ -95,7 +96,7 @@ def main(argv=None) -> None:
             noise = torch.randn(uns_train.shape, generator=gen, dtype=uns_train.dtype)
             for eps in (0.0, 1e-14, 1e-12, 1e-10, 1e-8, 1e-6):
                 opts = dict(centres="kmeans", groups=train.traj, constraint_basis=50)
-                model = tc.learn_constraints(
+                model = learn_paper(
                     train.X, train.U, null_space_component=uns_train * (1 + eps * noise), **opts
                 )
                 A = model.constraint(train.X)

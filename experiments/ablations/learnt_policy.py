@@ -14,6 +14,7 @@ Writes ``experiments/results/learnt_policy.md``.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -21,28 +22,66 @@ import torch
 
 import torch_constraints as tc
 from torch_constraints import control
+from torch_constraints.objectives import eq6_residual
 from torch_constraints.systems import toy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
 from _common import (  # noqa: E402
     AR10_CRIT,
     AR10_GAIN_NEW,
+    AR10_M_NS,
+    AR10_M_ROWS,
     AR10_N_STEPS,
     AR10_N_TRAJ,
     AR10_ROLL_STEPS,
-    AR10_ROWS,
     Batch,
     Timer,
     batched_projection,
     fmt,
+    learn_paper,
     machine,
     parse_args,
     rollouts,
-    step1_restarts,
     tips,
     warm_up,
     write,
 )
+
+# AR10 step 1 as experiments/ar10.py ran it when results/learnt_policy.md was made (restarts of
+# a wide-width step 1, the exact fit of largest energy kept; ar10.py now uses the defaults).
+AR10_ALL = dict(select_points=None)
+AR10_STEP1 = dict(ns_basis=AR10_M_NS, centres="kmeans", ns_width=2.8, select_iter=100, **AR10_ALL)
+AR10_ROWS = dict(constraint_basis=AR10_M_ROWS, centres="kmeans", **AR10_ALL)
+#: Exact eq. (6) fits: relative cost within 10x of the best restart's, or below this.
+AR10_EQ6_EXACT = 1e-8
+
+
+def relative_eq6(U_ns: torch.Tensor, U: torch.Tensor) -> torch.Tensor:
+    """Eq. (6) of ``U_ns (B, N, Q)`` over ``sum ||u||^2``, per problem."""
+    return eq6_residual(U_ns, U, 1e-12).square().sum(-1) / U.square().sum((-1, -2))
+
+
+def step1_restarts(train: Batch, groups, restarts: int):
+    """AR10 step 1 (``AR10_STEP1``) with seeds ``0..restarts-1``; per problem the exact fit
+    (eq. 6 within 10x of the best, or < AR10_EQ6_EXACT) of largest energy ``sum ||u~_ns||^2``.
+    Returns the chosen ``u~_ns`` at the training points, a function giving it at other points,
+    the chosen seeds and all fits' (energy, eq6) for the report."""
+    models, fits = [], []
+    for seed in range(restarts):
+        m = learn_paper(train.X, train.U, max_rank=0, groups=groups, seed=seed, **AR10_STEP1)
+        models.append(m)
+        fits.append(m.null_space_component(train.X))
+    F = torch.stack(fits)  # (K, B, N, Q)
+    cost = torch.stack([relative_eq6(f, train.U) for f in fits])  # (K, B)
+    energy = F.square().sum((-1, -2)) / train.U.square().sum((-1, -2))
+    exact = cost <= torch.clamp(10 * cost.min(0).values, min=AR10_EQ6_EXACT)
+    choice = torch.where(exact, energy, -math.inf).argmax(0)  # (B,)
+    ar = torch.arange(F.shape[1])
+
+    def predict(X: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m.null_space_component(X) for m in models])[choice, ar]
+
+    return F[choice, ar], predict, choice, energy, cost
 
 
 def toy_policies(trials: int) -> list[str]:
@@ -51,7 +90,7 @@ def toy_policies(trials: int) -> list[str]:
         tr = toy.generate(pol, 150, trials=trials, seed=300 + 2 * i)
         te = toy.generate(pol, 150, trials=trials, seed=301 + 2 * i, theta=tr.theta)
         with Timer() as t:
-            m = tc.learn_constraints(tr.X, tr.U, policy="rbf")
+            m = learn_paper(tr.X, tr.U, policy="rbf")
         e = tc.evaluate(m, te.X, te.U, N=te.N, pi=te.pi, u_ns=te.u_ns)
         ok = (e["NCPE"] <= 1e-2).double().mean()
         rows.append(
@@ -67,12 +106,12 @@ def constant_path(trials: int) -> list[str]:
         d = toy.generate(pol, 150, trials=trials, seed=i)
         te = toy.generate(pol, 150, trials=trials, seed=1000 + i, theta=d.theta)
         with Timer() as t1:
-            ns = tc.learn_constraints(d.X, d.U, max_rank=0)
+            ns = learn_paper(d.X, d.U, max_rank=0)
             U_ns = ns.null_space_component(d.X)
         res = {}
         for name, kw in (("default rows (auto)", {}), ("state_dependent=False", {"state_dependent": False})):
             with Timer() as t:
-                m = tc.learn_constraints(d.X, d.U, null_space_component=U_ns, **kw)
+                m = learn_paper(d.X, d.U, null_space_component=U_ns, **kw)
             e = tc.nppe(te.N, m.projection(te.X), te.pi, te.U)
             res[name] = (e, t.seconds, (m.ranks == 1).double().mean())
         (e0, s0, r0), (e1, s1, r1) = res.values()
@@ -94,7 +133,7 @@ def ar10(trials: int) -> tuple[list[str], str]:
     groups = torch.arange(AR10_N_TRAJ * AR10_N_STEPS) // AR10_N_STEPS
     with Timer() as t:
         U_ns, _, _, _, _ = step1_restarts(train, groups, 5)
-        m = tc.learn_constraints(train.X, train.U, null_space_component=U_ns, groups=groups, **AR10_ROWS)
+        m = learn_paper(train.X, train.U, null_space_component=U_ns, groups=groups, **AR10_ROWS)
         m.fit_policy(train.X, U_ns, policy="rbf", policy_basis=16, centres="kmeans")
     ev = tc.evaluate(m, test.X, test.U, N=test.N, pi=test.pi)
     B = trials

@@ -17,7 +17,7 @@ import torch_constraints as tc
 from torch_constraints.systems import toy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
-from _common import Timer, g, machine, parse_args, warm_up, write  # noqa: E402
+from _common import Timer, g, learn_paper, machine, parse_args, warm_up, write  # noqa: E402
 
 NOISE = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2)
 
@@ -35,7 +35,7 @@ def main(argv=None) -> None:
                 test = toy.generate(policy, 150, trials=args.trials, seed=6, theta=train.theta)  # noise-free
                 cells, medians = [], []
                 for refine in ("none", "eq10"):
-                    model = tc.learn_constraints(train.X, train.U, refine=refine)
+                    model = learn_paper(train.X, train.U, refine=refine)
                     e = tc.nppe(test.N, model.projection(test.X), test.pi, test.U) * 100
                     ok = (model.ranks == 1).double().mean().item()
                     cells.append(f"{g(e.median())} | {g(e.mean())} | {ok:.0%}")

@@ -33,6 +33,7 @@ from _common import (  # noqa: E402
     Timer,
     fmt,
     g,
+    learn_paper,
     machine,
     parse_args,
     state_dependent_data,
@@ -60,11 +61,11 @@ def noisy_toy(noise: float = 0.05, trials: int = 6) -> list[str]:
     the rows on 80 % of them, eq. (10) is taken on the other 20 % (the criterion of "auto")."""
     tr = toy.generate("limit_cycle", 150, trials=trials, seed=4, noise=noise)
     te = toy.generate("limit_cycle", 150, trials=trials, seed=5, theta=tr.theta)
-    U_ns = tc.learn_constraints(tr.X, tr.U, max_rank=0).null_space_component(tr.X)
+    U_ns = learn_paper(tr.X, tr.U, max_rank=0).null_space_component(tr.X)
     fit, val = torch.arange(150) % 5 != 0, torch.arange(150) % 5 == 0
     out = {}
     for ridge in (0.0, 1e-4):
-        m = tc.learn_constraints(
+        m = learn_paper(
             tr.X[:, fit], tr.U[:, fit], null_space_component=U_ns[:, fit], row_model="rbf", row_ridge=ridge
         )
         Uv, Nv = tr.U[:, val], m.projection(tr.X[:, val])
@@ -90,9 +91,7 @@ def main(argv=None) -> None:
             ids = range(args.trials)
             train = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
             test = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])
-            ns = tc.learn_constraints(
-                train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups
-            )
+            ns = learn_paper(train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups)
             U_ns = ns.null_space_component(train.X)
             noise = torch.randn(U_ns.shape, generator=torch.Generator().manual_seed(0), dtype=U_ns.dtype)
             for ridge in RIDGES:
@@ -100,7 +99,7 @@ def main(argv=None) -> None:
                 for u in (U_ns, U_ns * (1 + EPS * noise)):
                     opts = dict(null_space_component=u, centres="kmeans", groups=groups, constraint_basis=50)
                     with Timer() as t:
-                        model = tc.learn_constraints(train.X, train.U, row_ridge=ridge, **opts)
+                        model = learn_paper(train.X, train.U, row_ridge=ridge, **opts)
                     fits.append((model, t.seconds))
                 (m0, secs), (m1, _) = fits
                 e0 = tc.nppe(test.N, m0.projection(test.X), test.pi, test.U)
@@ -121,7 +120,7 @@ def main(argv=None) -> None:
         toy_rows = []
         tr, te = state_dependent_data()
         for ridge in RIDGES:
-            model = tc.learn_constraints(tr.X, tr.U, ns_basis=36, row_ridge=ridge)
+            model = learn_paper(tr.X, tr.U, ns_basis=36, row_ridge=ridge)
             e = tc.nppe(te.N, model.projection(te.X), te.pi, te.U)
             counts = torch.bincount(model.ranks, minlength=3).tolist()
             ranks = ", ".join(f"rank {k}: {c}" for k, c in enumerate(counts) if c)

@@ -29,7 +29,17 @@ from torch_constraints.basis import RBFBasis
 from torch_constraints.systems import toy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
-from _common import Timer, evaluate, g, machine, parse_args, state_dependent_data, warm_up, write  # noqa: E402
+from _common import (  # noqa: E402
+    Timer,
+    evaluate,
+    g,
+    learn_paper,
+    machine,
+    parse_args,
+    state_dependent_data,
+    warm_up,
+    write,
+)
 
 
 def joint_eq10_projection(
@@ -71,7 +81,7 @@ def main(argv=None) -> None:
         ("25, refine = eq10", {"ns_basis": 25, "refine": "eq10"}),
     ]:
         with Timer() as t:
-            model = tc.learn_constraints(train.X, train.U, **kw)
+            model = learn_paper(train.X, train.U, **kw)
         e = evaluate(model, test)["NPPE"] * 100
         row, rot = tilts(model, train)
         print(f"library ns_basis {label:26s} NPPE median {g(e.median())}  ({t.seconds:.1f} s)")
@@ -95,7 +105,7 @@ def main(argv=None) -> None:
         ("library, width auto", {}),
         *[(f"library, width {w}", {"ns_width": w}) for w in (0.4, 0.45)],
     ]:
-        model = tc.learn_constraints(train.X, train.U, centres="cells", **kw)
+        model = learn_paper(train.X, train.U, centres="cells", **kw)
         e = evaluate(model, test)["NPPE"] * 100
         print(f"cells, {label}: NPPE median {g(e.median())}")
         tilt = tilts(model, train)[0].median()
@@ -105,7 +115,7 @@ def main(argv=None) -> None:
     for ns in (16, 36):
         cells = []
         for centres in ("grid", "cells"):
-            model = tc.learn_constraints(sd_train.X, sd_train.U, ns_basis=ns, centres=centres)
+            model = learn_paper(sd_train.X, sd_train.U, ns_basis=ns, centres=centres)
             e = tc.nppe(sd_test.N, model.projection(sd_test.X), sd_test.pi, sd_test.U)
             cells.append(f"{g(e.median())} ({ok(model)})")
         sd_rows.append(f"| {ns} | {' | '.join(cells)} |")
@@ -115,8 +125,8 @@ def main(argv=None) -> None:
     for policy in toy.POLICIES:
         tr = toy.generate(policy, 150, trials=50, seed=toy.POLICIES.index(policy))
         te = toy.generate(policy, 150, trials=50, seed=1000 + toy.POLICIES.index(policy), theta=tr.theta)
-        lib = evaluate(tc.learn_constraints(tr.X, tr.U), te)["NPPE"] * 100
-        ref = evaluate(tc.learn_constraints(tr.X, tr.U, refine="eq10"), te)["NPPE"] * 100
+        lib = evaluate(learn_paper(tr.X, tr.U), te)["NPPE"] * 100
+        ref = evaluate(learn_paper(tr.X, tr.U, refine="eq10"), te)["NPPE"] * 100
         cells = []
         for w in (0.35, 1.0):
             Nj = joint_eq10_projection(tr.X, tr.U, 16, w)

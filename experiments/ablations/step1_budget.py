@@ -32,6 +32,7 @@ from _common import (  # noqa: E402
     Timer,
     evaluate,
     g,
+    learn_paper,
     machine,
     machine_probe,
     parse_args,
@@ -65,7 +66,7 @@ def arm_step1(trials: int) -> list[str]:
     rows, base = [], None
     for label, kw in ARM_CONFIGS:
         with Timer() as t:
-            ns = tc.learn_constraints(
+            ns = learn_paper(
                 train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups, **kw
             )
         e = tc.nnce(test.u_ns, ns.null_space_component(test.X), test.U) * 100
@@ -97,7 +98,7 @@ def main(argv=None) -> None:
             total = 0.0
             for train, test in data:
                 with Timer() as t:
-                    model = tc.learn_constraints(train.X, train.U, **kw)
+                    model = learn_paper(train.X, train.U, **kw)
                 total += t.seconds
                 if rep == 0:  # deterministic: the errors of one repeat are those of all
                     e = evaluate(model, test)["NPPE"] * 100

@@ -64,7 +64,7 @@ def test_null_dimension_reads_the_largest_admissible_gap():
     assert amb.tolist() == [False, False, False, True]
 
 
-def _ambiguous_data(noise, seed=0, n=400):
+def _ambiguous_data(noise, seed=0, n=800):
     """3-D data: one direction pure noise (a task), one predictable (null), and one whose
     unpredictable share ``noise**2 / (0.5 + noise**2)`` lies between the two."""
     g = torch.Generator().manual_seed(seed)
@@ -134,3 +134,24 @@ def test_given_u_ns_uses_the_paper_rows():
     d = synthetic.constant_constraint(3, 1, 200, seed=3)
     m = tc.learn_constraints(d.X, d.U, null_space_component=d.u_ns, method="joint")
     assert m.train_info.method == "paper" and m.rank == 1
+
+
+def test_closed_form_reading_does_not_depend_on_the_batch():
+    """A problem's spectrum and rank are the same alone and in a batch whose other problems
+    pick other basis sizes (the padded batch basis must not enter the residuals)."""
+    from torch_constraints.learn.constant import ConstantRows
+    from torch_constraints.learn.step1 import normalise
+
+    sets = [
+        synthetic.constant_constraint(3, 1, 600, policy="nonlinear", per="trajectory", system_seed=i, seed=i)
+        for i in range(8)
+    ]
+    X = torch.stack([d.X for d in sets])
+    Un = normalise(torch.stack([d.U for d in sets]))[0]
+    groups = sets[0].traj
+    batch = ConstantRows().fit(X, Un, groups, 3)
+    assert len(set(batch.basis.width.tolist())) > 1  # the problems picked different bases
+    for b in (0, 7):
+        alone = ConstantRows().fit(X[b : b + 1], Un[b : b + 1], groups, 3)
+        assert int(alone.rank[0]) == int(batch.rank[b])
+        assert torch.allclose(alone.rho[0], batch.rho[b], rtol=1e-6, atol=1e-12)

@@ -28,12 +28,15 @@ from ..basis import RBFBasis
 from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases, loo_residuals, pick_bases
 from .refine import REFINE_WIDTHS, hat_basis, lstsq_weights
 
-__all__ = ["ConstantFit", "ConstantRows", "predictability_spectrum", "null_dimension"]
+__all__ = ["ConstantFit", "ConstantRows", "predictability_spectrum", "null_dimension", "EXPLAINED_MAX"]
 
 #: the bounds of the split between null and task directions (:func:`null_dimension`): a task
 #: direction has at least ``TASK_MIN`` of its motion unpredictable, a null direction at most
 #: ``NULL_MAX``; ``RHO_FLOOR``: shares below it are equally predictable (1 % r.m.s.)
 TASK_MIN, NULL_MAX, RHO_FLOOR = 0.05, 0.5, 1e-3
+#: a constant constraint explains the data when its null directions are predictable to this
+#: (:meth:`ConstantFit.explains`; design notes, "Null spaces of any dimension")
+EXPLAINED_MAX = 5e-4
 
 
 def null_dimension(rho: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -73,9 +76,13 @@ def predictability_spectrum(R: Tensor, U: Tensor, weight: Tensor | None = None) 
     w = torch.ones_like(U[..., 0]) if weight is None else weight
     C = (R * w[..., None]).transpose(1, 2) @ R
     G = (U * w[..., None]).transpose(1, 2) @ U
-    Q = U.shape[-1]
-    eye = torch.eye(Q, dtype=U.dtype, device=U.device)
-    G = G + (1e-12 * G.diagonal(dim1=-2, dim2=-1).sum(-1) + torch.finfo(U.dtype).tiny)[:, None, None] * eye
+    return _pencil(C, G)
+
+
+def _pencil(C: Tensor, G: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`predictability_spectrum` of the sums ``C``, ``G`` ``(B, Q, Q)``."""
+    eye = torch.eye(G.shape[-1], dtype=G.dtype, device=G.device)
+    G = G + (1e-12 * G.diagonal(dim1=-2, dim2=-1).sum(-1) + torch.finfo(G.dtype).tiny)[:, None, None] * eye
     L = torch.linalg.cholesky(G)
     Li = torch.linalg.solve_triangular(L, eye.expand_as(G), upper=False)
     rho, Y = torch.linalg.eigh(Li @ C @ Li.transpose(1, 2))
@@ -101,6 +108,21 @@ class ConstantFit:
     W: Tensor
     rho: Tensor
     ambiguous: Tensor
+
+    def explains(self) -> Tensor:
+        """``(B,)``: the constant constraint explains the data. Either the state predicts
+        every one of its null directions to within ``EXPLAINED_MAX`` (2 % r.m.s.), or it clearly
+        reads a null space of two or more dimensions whose directions are all below
+        ``TASK_MIN`` (there eq. 6 does not determine ``u_ns``, so step 1's estimate is no
+        better). False where it reads no null direction (that reading says nothing a fit of
+        state-dependent rows could not). A state-dependent constraint has no fixed direction
+        free of task motion everywhere: its best constant reading leaves more of the motion
+        unpredictable."""
+        Q = self.rho.shape[-1]
+        k = Q - self.rank
+        null = torch.arange(Q, device=self.rho.device)[None] < k[:, None]
+        rho = torch.where(null, torch.nan_to_num(self.rho, nan=math.inf), -math.inf).amax(-1)
+        return (k >= 1) & ((rho <= EXPLAINED_MAX) | ((k >= 2) & ~self.ambiguous & (rho <= TASK_MIN)))
 
     def projection(self) -> Tensor:
         """``N (B, Q, Q)`` of the chosen rank."""
@@ -148,30 +170,41 @@ class ConstantRows:
         sizes = tuple(m for m in (GRID_SIZES if P <= 2 else KMEANS_SIZES) if m <= max(1, N // 3))
         sizes = sizes or (max(1, min(N // 3, 16)),)
         cands, Cs, ks, gaps, ambs = [], [], [], [], []
+        G = Un.transpose(1, 2) @ Un
         for cand, beta in candidate_bases(X, sizes, self.centres, self.seed, REFINE_WIDTHS):
             R = loo_residuals(beta, Un, groups)
-            rho, _ = predictability_spectrum(R, Un)
+            rho, _ = _pencil(R.transpose(1, 2) @ R, G)
             k_c, gap_c, amb_c = null_dimension(rho)
             cands.append(cand)
             Cs.append(R.transpose(1, 2) @ R)
             ks.append(k_c)
             gaps.append(gap_c)
             ambs.append(amb_c)
-        # the null space: the most directions that some regression predicts (held out, a task
-        # direction is never predictable, so a poor regression can only lose null directions);
-        # the clearest such reading says whether it is ambiguous
-        k_all = torch.stack(ks)  # (K, B)
-        k = k_all.amax(0)
-        gap = torch.where(k_all == k, torch.stack(gaps), -math.inf)
-        ambiguous = torch.stack(ambs).gather(0, gap.argmax(0)[None])[0]
+        # the null space: the most directions that some regression clearly predicts (held out,
+        # a task direction is hardly predictable, so a poor regression can only lose null
+        # directions; an ambiguous reading counts only where no reading is clear, since a
+        # task half-predictable by a coarse basis can pass a blurred gap); the clearest such
+        # reading says whether it is ambiguous
+        k_all, amb_all = torch.stack(ks), torch.stack(ambs)  # (K, B)
+        some_clear = (~amb_all).any(0)
+        counts = ~amb_all | ~some_clear
+        k = torch.where(counts, k_all, -1).amax(0)
+        gap = torch.where(counts & (k_all == k), torch.stack(gaps), -math.inf)
+        ambiguous = amb_all.gather(0, gap.argmax(0)[None])[0]
         k = k.clamp(min=Q - S_max, max=Q - min_rank)
         # the model's basis at that rank: the lowest held-out eq. (10), the k smallest eigenvalues
         low = torch.arange(Q, device=Un.device)[None] < k[:, None]  # (B, Q)
-        scores = torch.stack([(torch.linalg.eigvalsh(C) * low).sum(-1) for C in Cs])
-        pick = torch.nan_to_num(scores, nan=math.inf).argmin(0)
+        scores = torch.nan_to_num(
+            torch.stack([(torch.linalg.eigvalsh(C) * low).sum(-1) for C in Cs]), nan=math.inf
+        )
+        pick = scores.argmin(0)
         basis = pick_bases(cands, pick)
         beta = basis(X)
-        rho, V = predictability_spectrum(loo_residuals(beta, Un, groups), Un)
+        # the picked candidate's own residuals: a padded basis (zero columns where a problem
+        # picked a smaller one) would change them, and so make a problem depend on its batch
+        C = torch.stack(Cs)[pick, torch.arange(B, device=Un.device)]
+        rho, V = _pencil(C, G)
+        ambiguous = ambiguous | null_dimension(rho)[2]  # the model's own spectrum as well
         rows = _rows(V, k)
         null = torch.arange(Q, device=Un.device)[None] >= (Q - k)[:, None]
         Vn = rows * null[..., None].to(Un.dtype)

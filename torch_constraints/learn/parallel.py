@@ -132,5 +132,6 @@ def join_fits(fits: Sequence[Fit]) -> Fit:
         i0.method,
         cat("predictability"),
         cat("ambiguous"),
+        cat("closed_form"),
     )
     return Fit(ns, cm, torch.cat([f.U_ns for f in fits]), info)

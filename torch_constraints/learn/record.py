@@ -29,9 +29,10 @@ class TrainInfo:
     state-dependent rows; ``refined (B,)`` whether ``refine="eq10"`` refitted the problem
     (``None``: not asked for); ``method`` the method that made the fit (``"joint"`` or
     ``"paper"``). The joint method also records ``predictability (B, Q)``, the predictability
-    spectrum of the constant closed form (``nan`` where it was not fitted;
-    :func:`~torch_constraints.learn.constant.predictability_spectrum`), and ``ambiguous (B,)``:
-    the data do not clearly decide the rank (a warning names these problems)."""
+    spectrum of the constant closed form (:func:`~torch_constraints.learn.constant.predictability_spectrum`;
+    ``None`` with candidate rows), ``closed_form (B,)``: the closed form made the fit (it
+    explains the data and replaced the paper's rows), and ``ambiguous (B,)``: of those, the
+    data do not clearly decide the rank (a warning names these problems)."""
 
     eq10: Tensor
     ns_cost: Tensor
@@ -45,6 +46,7 @@ class TrainInfo:
     method: str = "paper"
     predictability: Tensor | None = None
     ambiguous: Tensor | None = None
+    closed_form: Tensor | None = None
 
 
 @dataclass(frozen=True)

@@ -102,26 +102,41 @@ class RowSelection:
         of a rank-2 constraint is ill-posed, and its held-out eq. (10) says little about the
         constraint.
 
-        ``reference`` (``method="joint"``): ``(eq10 (B,), rank (B,))`` of the closed-form
-        constant constraint (:class:`~torch_constraints.learn.constant.ConstantRows`, its own
-        ``u_ns``) on the same split replaces the constant rows (:meth:`_choose_against`).
+        ``reference`` (``method="joint"``): ``(eq10 (B,), rank (B,), use (B,))`` of the
+        closed-form constant constraint (:class:`~torch_constraints.learn.constant.ConstantRows`,
+        its own ``u_ns``) on the same split: where ``use``, it replaces the constant rows
+        (:meth:`_joint_rule`); elsewhere the paper's rule decides (:meth:`_paper_rule`).
         """
         B, R = data.B, data.R
-        if reference is not None:
-            return self._choose_against(data, S_max, groups, recorder, *reference)
-        ar = torch.arange(B, device=data.Uns.device)
         tr, va = self.split(data, groups)
         train = replace(data, weight=tr)
-        const = self.growth.grow(train, S_max, RowModel.CONSTANT, recorder, va, full=True)
-        choice = torch.zeros(B, dtype=torch.long, device=data.Uns.device)
-        ridges = data.Uns.new_zeros(B)
-        e_best = const["val"]
+        use = None if reference is None else reference[2]
+        paper = use is None or not bool(use.all())
+        # the same grows serve both rules (the paper's needs the constant rows too)
+        const = self.growth.grow(train, S_max, RowModel.CONSTANT, recorder, va, full=True) if paper else None
+        cands = {}
         for model in (RowModel.MIXED, RowModel.RBF):
             if model == RowModel.MIXED and (S_max < 2 or R <= 2):
                 # One row: mixed is state-dependent. R = 2: it can win only at rank 2, where
                 # the rows span everything and every row model gives the same N = 0.
                 continue
-            cand, ridge = self.grow_ridged(train, S_max, model, va, recorder)
+            cands[model] = self.grow_ridged(train, S_max, model, va, recorder)
+        if paper:
+            choice, ridges = self._paper_rule(const, cands, B)
+        if use is not None:
+            floor = self.growth.rule.abs_tol * va.sum(-1)  # normalised units: mean ||u||^2 = 1
+            joint, j_ridges = self._joint_rule(cands, B, floor, *reference[:2])
+            choice = joint if not paper else torch.where(use, joint, choice)
+            ridges = j_ridges if not paper else torch.where(use, j_ridges, ridges)
+        return choice, (ridges if self.row_ridge == "auto" else None)
+
+    def _paper_rule(self, const: Growth, cands: dict, B: int) -> tuple[Tensor, Tensor]:
+        """:meth:`choose`'s thresholds (``mixed_select_ratio``, ``row_select_ratio``)."""
+        ar = torch.arange(B, device=const["val"].device)
+        choice = torch.zeros(B, dtype=torch.long, device=ar.device)
+        ridges = const["val"].new_zeros(B)
+        e_best = const["val"]
+        for model, (cand, ridge) in cands.items():
             # Compare at the candidate's rank: a constant constraint that cannot fit a row at
             # all stops early, and its lower rank is no evidence for it.
             rank = cand["active"].sum(1).clamp(max=const["V"].shape[1] - 1)
@@ -134,34 +149,22 @@ class RowSelection:
             e_best = torch.where(better, cand["val"], e_best)
             if ridge is not None:
                 ridges = torch.where(better, ridge, ridges)
-        return choice, (ridges if self.row_ridge == "auto" else None)
+        return choice, ridges
 
-    def _choose_against(
-        self,
-        data: RowData,
-        S_max: int,
-        groups: Tensor | None,
-        recorder: Recorder,
-        e_ref: Tensor,
-        rank_ref: Tensor,
-    ) -> tuple[Tensor, Tensor | None]:
+    def _joint_rule(
+        self, cands: dict, B: int, floor: Tensor, e_ref: Tensor, rank_ref: Tensor
+    ) -> tuple[Tensor, Tensor]:
         """:meth:`choose` against the closed form: a state-dependent model wins when its
         held-out eq. (10) is below :data:`JOINT_SELECT_RATIO` of the closed form's (and lower by
-        ``rank_abs_tol`` per held-out point) with at most as many rows as the closed form reads
-        (at least one). Why the rank cap: eq. (10) with step 1's low-energy ``u_ns`` is small
-        for too many rows, so it does not compare ranks; a reading of none can hide a
+        ``rank_abs_tol`` per held-out point, ``floor``) with at most as many rows as the closed
+        form reads (at least one). Why the rank cap: eq. (10) with step 1's low-energy ``u_ns``
+        is small for too many rows, so it does not compare ranks; a reading of none can hide a
         state-dependent task of small motion, which one row may take."""
-        tr, va = self.split(data, groups)
-        train = replace(data, weight=tr)
-        floor = self.growth.rule.abs_tol * va.sum(-1)  # normalised units: mean ||u||^2 = 1
         cap = rank_ref.clamp(min=1)
-        choice = torch.zeros(data.B, dtype=torch.long, device=data.Uns.device)
-        ridges = data.Uns.new_zeros(data.B)
+        choice = torch.zeros(B, dtype=torch.long, device=e_ref.device)
+        ridges = e_ref.new_zeros(B)
         e_best = e_ref
-        for model in (RowModel.MIXED, RowModel.RBF):
-            if model == RowModel.MIXED and (S_max < 2 or data.R <= 2):
-                continue
-            cand, ridge = self.grow_ridged(train, S_max, model, va, recorder)
+        for model, (cand, ridge) in cands.items():
             rank = cand["active"].sum(1)
             better = (
                 (cand["val"] < JOINT_SELECT_RATIO * e_best) & (cand["val"] < e_best - floor) & (rank <= cap)
@@ -170,7 +173,7 @@ class RowSelection:
             e_best = torch.where(better, cand["val"], e_best)
             if ridge is not None:
                 ridges = torch.where(better, ridge, ridges)
-        return choice, (ridges if self.row_ridge == "auto" else None)
+        return choice, ridges
 
     def grow_ridged(
         self, train: RowData, S_max: int, model: RowModel, va: Tensor, recorder: Recorder
