@@ -10,7 +10,9 @@ depends on the CPU's vector extension and the thread count)::
     PYTHONPATH=/tmp/base python tools/snapshot.py save /tmp/before.pt
     python tools/snapshot.py compare /tmp/before.pt   # exit status 1 on any difference
 
-``--cases a,b`` runs some cases only; ``list`` names them.
+``--cases a,b`` runs some cases only; ``list`` names them. ``--method paper`` gives every
+fit that names no method the paper's (to compare with snapshots taken when it was the
+default; fits made inside the library, such as an ensemble's members, keep the default).
 """
 
 from __future__ import annotations
