@@ -173,10 +173,10 @@ class ConstantRows:
         G = Un.transpose(1, 2) @ Un
         for cand, beta in candidate_bases(X, sizes, self.centres, self.seed, REFINE_WIDTHS):
             R = loo_residuals(beta, Un, groups)
-            rho, _ = _pencil(R.transpose(1, 2) @ R, G)
-            k_c, gap_c, amb_c = null_dimension(rho)
+            C = R.transpose(1, 2) @ R
+            k_c, gap_c, amb_c = null_dimension(_pencil(C, G)[0])
             cands.append(cand)
-            Cs.append(R.transpose(1, 2) @ R)
+            Cs.append(C)
             ks.append(k_c)
             gaps.append(gap_c)
             ambs.append(amb_c)
