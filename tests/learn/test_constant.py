@@ -155,3 +155,15 @@ def test_closed_form_reading_does_not_depend_on_the_batch():
         alone = ConstantRows().fit(X[b : b + 1], Un[b : b + 1], groups, 3)
         assert int(alone.rank[0]) == int(batch.rank[b])
         assert torch.allclose(alone.rho[0], batch.rho[b], rtol=1e-6, atol=1e-12)
+
+
+def test_leave_one_group_out_residuals_are_reproducible():
+    """Two calls give the same bits (the CPU's default lstsq driver did not)."""
+    from torch_constraints.learn.predict import candidate_bases, loo_residuals
+    from torch_constraints.learn.step1 import normalise
+
+    d = synthetic.constant_constraint(4, 2, 400, per="trajectory", system_seed=0, seed=0)
+    Un = normalise(d.U[None])[0]
+    beta = next(candidate_bases(d.X[None], (50,), "auto", 0, (1.0,)))[1]
+    first = loo_residuals(beta, Un, d.traj)
+    assert all(torch.equal(first, loo_residuals(beta, Un, d.traj)) for _ in range(3))

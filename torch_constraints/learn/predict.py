@@ -39,13 +39,17 @@ def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
         h = Ub.square().sum(-1)
         return R / (1 - h).clamp_min(1e-12)[..., None]
     eye = torch.eye(Ub.shape[-1], dtype=U.dtype, device=U.device)
+    # gelsd (SVD): the CPU default gelsy gave different bits from call to call; CUDA has gels only
+    driver = "gelsd" if U.device.type == "cpu" else None
     out = R.clone()
     order = torch.argsort(groups, stable=True)
     counts = torch.unique_consecutive(groups[order], return_counts=True)[1]
     for idx in order.to(U.device).split(counts.tolist()):  # one group at a time: O(B M^2)
         Ug, Rg = Ub[:, idx], R[:, idx]
         # lstsq, not solve: I - Ub_g^T Ub_g is singular when one group holds all the data
-        corr = torch.linalg.lstsq(eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg).solution
+        corr = torch.linalg.lstsq(
+            eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg, driver=driver
+        ).solution
         out[:, idx] = Rg + Ug @ corr
     return out
 
