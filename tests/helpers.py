@@ -42,6 +42,7 @@ EXAMPLES = {
     "read": {"ci": 150, "long": 800},
     "load": {"ci": 60, "long": 400},
     "mutate": {"ci": 30, "long": 200},
+    "kill": {"ci": 10, "long": 50},  # kills of a writer at random moments (not hypothesis)
 }
 
 
@@ -78,6 +79,28 @@ def time_limit(seconds: float, what: str = "example"):
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
+
+
+def kill_during(loop, check, tries: int | None = None, seconds: float = 0.3, seed: int = 0) -> None:
+    """Fault injection: ``tries`` times (:data:`EXAMPLES` ``"kill"`` of the profile), fork a
+    child that runs ``loop()`` (which writes, forever), SIGKILL it at a random moment within
+    ``seconds``, then call ``check()`` on what it left. A fork: the child starts in
+    milliseconds with everything already imported (the tests run torch on one thread)."""
+    import random
+    import time
+
+    rng = random.Random(seed)
+    for _ in range(EXAMPLES["kill"][PROFILE] if tries is None else tries):
+        pid = os.fork()
+        if pid == 0:  # the child: never returns into pytest
+            try:
+                loop()
+            finally:
+                os._exit(0)
+        time.sleep(rng.uniform(0.0, seconds))
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        check()
 
 
 # --------------------------------------------------------------------------- tensors and models

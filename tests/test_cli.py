@@ -3,6 +3,7 @@ and the one-line errors (exit status 2) of bad input."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -232,7 +233,7 @@ def test_csv_other_problems(tmp_path, capsys):
         "x0,u0,t\n1,2,3\n": "unknown column(s) 't'",
         "x0,u0\n1,2\n3\n": "line 3 has 1 fields",
         "x0,u0\n1,abc\n": "line 2, column u0: not a number: 'abc'",
-        "x0,x0,u0\n1,2,3\n": "duplicate column(s) x0",
+        "x0,x0,u0\n1,2,3\n": "duplicate column(s) 'x0'",
     }
     for i, (text, msg) in enumerate(cases.items()):
         p = tmp_path / f"c{i}.csv"
@@ -322,3 +323,86 @@ def test_fit_method_joint(data, tmp_path, capsys):
     X, U = torch.as_tensor(rec.X), torch.as_tensor(rec.U)
     want = tc.learn_constraints(X, U, ns_basis=9, constraint_basis=4, method="joint")
     assert torch.allclose(tc.load(out).projection(X), want.projection(X), atol=1e-12)
+
+
+def test_killed_fit_leaves_a_model_and_its_own_sidecar(data, tmp_path, capsys):
+    """Fault injection: ``fit --out`` of two Algorithm 1 models (two URDFs) in turn over one
+    path, killed at random moments (the learning itself is replaced by the finished models, so
+    the kills land in the writes). Afterwards ``evaluate`` loads exactly one of them with its
+    own URDF, or refuses with a clear error; never a model with the other's sidecar."""
+    from helpers import kill_during
+
+    import torch_constraints.api as api
+
+    longer = tmp_path / "longer.urdf"  # the same arm with a longer first link
+    longer.write_text(
+        Path(DEFAULT_URDF).read_text().replace('<origin xyz="1.0 0 0"', '<origin xyz="1.3 0 0"', 1)
+    )
+    opts = ["--link", "end_effector", "--ns-basis", "8", "--constraint-basis", "4", "-q"]
+    fits = []
+    for urdf in (DEFAULT_URDF, longer):
+        out = tmp_path / f"{Path(urdf).stem}.pt"
+        rc, _, err = call(
+            capsys, "fit", data / "arm.npz", "-o", out, "--features", "jacobian", "--urdf", urdf, *opts
+        )
+        assert rc == 0, err
+        model, spec = cli._load_model(out, None, None)
+        fits.append((str(urdf), model, json.loads(Path(f"{out}.json").read_text())["model_sha256"]))
+    assert fits[0][2] != fits[1][2]
+    target = tmp_path / "m.pt"
+    urdf_of = {digest: urdf for urdf, _, digest in fits}
+
+    def loop():
+        with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+            while True:
+                for urdf, model, _ in fits:
+                    api.learn_constraints = lambda *a, _m=model, **k: _m  # (in the child only)
+                    cli.main(
+                        [
+                            "fit",
+                            str(data / "arm.npz"),
+                            "-o",
+                            str(target),
+                            "--features",
+                            "jacobian",
+                            "--urdf",
+                            urdf,
+                            *opts,
+                        ]
+                    )
+
+    def check():
+        from torch_constraints.fileformat import load_checked
+
+        if not target.exists():
+            return
+        try:
+            _, spec = cli._load_model(target, None, None)
+        except cli.CLIError as e:
+            assert "belongs to another fit" in str(e) or "sidecar" in str(e), e
+            return
+        assert spec["urdf"] == urdf_of[load_checked(target, features=lambda X: X)[1]]
+
+    kill_during(loop, check)
+
+
+def test_evaluate_refuses_a_sidecar_of_another_fit(data, tmp_path, capsys):
+    """A sidecar is tied to its model by the model's SHA-256: the sidecar of an earlier fit
+    (a fit killed between the two writes left one) is refused, not used with wrong URDF."""
+    m = tmp_path / "m.pt"
+    rc, _, err = call(capsys, "fit", data / "toy.csv", "-o", m, *TOY_OPTS)
+    assert rc == 0, err
+    old = (tmp_path / "m.pt.json").read_text()
+    rc, _, err = call(capsys, "fit", data / "toy.csv", "-o", m, *TOY_OPTS, "--seed", "1")
+    assert rc == 0, err
+    assert json.loads(old)["model_sha256"] != json.loads((tmp_path / "m.pt.json").read_text())["model_sha256"]
+    (tmp_path / "m.pt.json").write_text(old)
+    rc, _, err = call(capsys, "evaluate", m, data / "toy.npz")
+    assert_error(rc, err, "m.pt.json belongs to another fit than")
+    assert oct((tmp_path / "m.pt").stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -146,8 +147,12 @@ def test_ensemble_save_and_load(tmp_path, two_constant_models):
     assert torch.equal(back.projection(X), ens.projection(X)) and back.rank == ens.rank
     with pytest.raises(FileNotFoundError, match="no ensemble directory"):
         tc.load_ensemble(tmp_path / "nowhere")
-    (tmp_path / "ens" / "member_1.pt").unlink()
-    with pytest.raises(ValueError, match="member_1.pt .* is missing"):
+    two_constant_models[0].save(tmp_path / "one.pt")
+    with pytest.raises(ValueError, match="a single model: use load"):
+        tc.load_ensemble(tmp_path / "one.pt")
+    names = json.loads((tmp_path / "ens" / "ensemble.json").read_text())["members"]
+    (tmp_path / "ens" / names[1]).unlink()
+    with pytest.raises(ValueError, match=f"{names[1]} .* is missing"):
         tc.load_ensemble(tmp_path / "ens")
     (tmp_path / "ens" / "ensemble.json").write_text('{"format": "x", "members": ["member_0.pt"]}')
     with pytest.raises(ValueError, match="not a torch_constraints ensemble manifest"):
@@ -161,7 +166,90 @@ def test_ensemble_save_and_load(tmp_path, two_constant_models):
     (tmp_path / "ens" / "ensemble.json").write_text("not json")
     with pytest.raises(ValueError, match="no readable ensemble.json"):
         tc.load_ensemble(tmp_path / "ens")
-    (tmp_path / "ens" / "member_0.pt").write_bytes(b"garbage")
+    (tmp_path / "ens" / "member_0.pt").write_bytes(b"garbage")  # a version-1 manifest's name
     (tmp_path / "ens" / "ensemble.json").write_text(_manifest(["member_0.pt"]))
     with pytest.raises(ValueError, match="member_0.pt"):
         tc.load_ensemble(tmp_path / "ens")
+
+
+def test_ensemble_save_over_an_earlier_one_replaces_it_whole(tmp_path, two_constant_models):
+    a, b = two_constant_models
+    folder = tmp_path / "ens"
+    ConstraintEnsemble([a, b]).save(folder)
+    first = set(p.name for p in folder.iterdir())
+    ConstraintEnsemble([b]).save(folder)
+    names = json.loads((folder / "ensemble.json").read_text())["members"]
+    assert len(names) == 1 and not set(names) & first  # new names; the earlier members removed
+    assert sorted(p.name for p in folder.glob("member_*")) == names
+    X = 2 * torch.rand(5, 2, dtype=torch.float64) - 1
+    assert torch.equal(tc.load_ensemble(folder).projection(X), ConstraintEnsemble([b]).projection(X))
+
+
+def test_ensemble_refuses_a_member_file_of_another_save(tmp_path, two_constant_models):
+    a, b = two_constant_models
+    folder = tmp_path / "ens"
+    ConstraintEnsemble([a, b]).save(folder)
+    names = json.loads((folder / "ensemble.json").read_text())["members"]
+    b.save(folder / names[0])  # a valid model file, but not the one the manifest names
+    with pytest.raises(ValueError, match="not the model file that was saved"):
+        tc.load_ensemble(folder)
+
+
+def test_killed_ensemble_saves_leave_the_old_or_the_new_ensemble(tmp_path, two_constant_models):
+    """Fault injection: a process saving two ensembles in turn into one folder is killed at
+    random moments; the folder always loads as exactly one of them, never a mix."""
+    from helpers import kill_during
+
+    from torch_constraints.fileformat import load_checked
+
+    a, b = two_constant_models
+    first, second = ConstraintEnsemble([a, b, a]), ConstraintEnsemble([b, a, b])
+    folder = tmp_path / "ens"
+
+    def digests():
+        names = json.loads((folder / "ensemble.json").read_text())["members"]
+        return [load_checked(folder / n)[1] for n in names]
+
+    first.save(folder)
+    want_first = digests()
+    second.save(folder)
+    want_second = digests()
+    assert want_first != want_second
+
+    def loop():
+        while True:
+            first.save(folder)
+            second.save(folder)
+
+    def check():
+        tc.load_ensemble(folder)  # whole: every member there and the manifest's
+        assert digests() in (want_first, want_second)
+
+    kill_during(loop, check)
+    first.save(folder)  # a save after the kills leaves only its own files
+    assert sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")) == sorted(
+        json.loads((folder / "ensemble.json").read_text())["members"] + ["ensemble.json"]
+    )
+    assert not list(folder.glob("*.tmp")) and not list(folder.glob(".*.tmp"))
+
+
+def test_concurrent_ensemble_saves_to_one_folder(tmp_path, two_constant_models):
+    """Two processes saving ensembles into one folder at the same time: every save succeeds
+    and the folder holds one of them, whole."""
+    a, b = two_constant_models
+    folder = tmp_path / "ens"
+    pids = []
+    for members in ([a, b], [b, a, b]):
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                for _ in range(15):
+                    ConstraintEnsemble(members).save(folder)
+                code = 0
+            finally:
+                os._exit(code)
+        pids.append(pid)
+    codes = [os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) for pid in pids]
+    assert codes == [0, 0]
+    assert len(tc.load_ensemble(folder)) in (2, 3)

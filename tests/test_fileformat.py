@@ -5,6 +5,7 @@ corrupted files."""
 from __future__ import annotations
 
 import builtins
+import math
 import os
 import pickle
 import re
@@ -358,3 +359,129 @@ def test_load_inconsistent_shapes(tmp_path, small_model):
     except ValueError:
         return
     m.null_space_component(d.X)
+
+
+def _signed(state: dict) -> dict:
+    from torch_constraints.fileformat import _digest
+
+    state.pop("sha256", None)
+    state["sha256"] = _digest(state)
+    return state
+
+
+@pytest.mark.parametrize(
+    "change, fragment",
+    [
+        (lambda s: s.update(config=s["config"].replace('"state_dim": 2', '"state_dim": 5')), "state_dim=5"),
+        (
+            lambda s: s.update(config=s["config"].replace('"action_dim": 2', '"action_dim": 7')),
+            "action_dim=7",
+        ),
+        (lambda s: s.update(eq10=torch.zeros(1, 9, dtype=DT)), "eq10 must have shape"),
+        (lambda s: s.update(eq10=torch.zeros(3, dtype=DT)), "eq10 must have shape"),
+        (lambda s: s["cm"].update(width=-s["cm"]["width"]), "constraint width must be positive"),
+        (lambda s: s["ns"].update(width=s["ns"]["width"] * math.inf), "u_ns width must be positive"),
+        (lambda s: s["cm"].update(state_scale=torch.zeros_like(s["cm"]["state_scale"])), "state scale"),
+        (lambda s: s.update(ns_cost=torch.zeros(2, dtype=DT)), "ns_cost must have shape"),
+    ],
+)
+def test_load_checks_the_configuration_against_the_tensors(tmp_path, small_model, change, fragment):
+    """A checksummed file whose configuration, eq. (10) curve or widths do not fit its tensors
+    (a lying P/Q, a wrong-length eq10, a negative width) is refused on load."""
+    _, model = small_model
+    state = model.state()
+    change(state)
+    p = tmp_path / "m.pt"
+    torch.save(_signed(state), p)
+    with pytest.raises(ValueError, match=re.escape(fragment)):
+        tc.load(p)
+
+
+def test_load_names_folders_and_pipes(tmp_path, small_model):
+    _, model = small_model
+    with pytest.raises(ValueError, match="is a folder, not a model file"):
+        tc.load(tmp_path)
+    (tmp_path / "ens").mkdir()
+    (tmp_path / "ens" / "ensemble.json").write_text("{}")
+    with pytest.raises(ValueError, match="use load_ensemble"):
+        tc.load(tmp_path / "ens")
+    fifo = tmp_path / "pipe.pt"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match="not a regular file"):
+        tc.load(fifo)  # refused before opening it (opening a FIFO would block)
+
+
+class _Foreign:
+    """A class torch's safe loader does not allow."""
+
+
+def test_load_never_advises_unsafe_loading(tmp_path):
+    p = tmp_path / "foreign.pt"
+    torch.save({"format": "x", "obj": _Foreign()}, p)
+    with pytest.raises(ValueError) as e:
+        tc.load(p)
+    assert "weights_only" not in str(e.value) and "refused" in str(e.value)
+    p.write_bytes(b"garbage bytes")
+    with pytest.raises(ValueError) as e:
+        tc.load(p)
+    assert "weights_only" not in str(e.value)
+
+
+@pytest.mark.parametrize("umask, mode", [(0o027, 0o640), (0o022, 0o644), (0o077, 0o600)])
+def test_saved_files_honour_the_umask(tmp_path, small_model, umask, mode):
+    _, model = small_model
+    old = os.umask(umask)
+    try:
+        model.save(tmp_path / "a.pt")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.pt").stat().st_mode & 0o777 == mode
+
+
+def test_save_removes_temporary_files_of_killed_writers(tmp_path, small_model):
+    """Leftover temporary files of writers that no longer run are removed by the next save; a
+    live writer's (this process's, another file's) are kept."""
+    import subprocess
+
+    from torch_constraints._files import _host
+
+    _, model = small_model
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = tmp_path / f".m.pt.{_host()}-{dead.pid}.abc123.tmp"
+    live = tmp_path / f".m.pt.{_host()}-{os.getppid()}.def456.tmp"
+    other = tmp_path / f".n.pt.{_host()}-{dead.pid}.abc123.tmp"
+    for f in (stale, live, other):
+        f.write_bytes(b"partial")
+    model.save(tmp_path / "m.pt")
+    assert not stale.exists() and live.exists() and other.exists()
+
+
+def test_save_errors_name_the_target_not_a_temporary_file(tmp_path, small_model):
+    _, model = small_model
+    with pytest.raises(OSError) as e:
+        model.save(tmp_path / "missing" / "m.pt")
+    assert "m.pt" in str(e.value) and ".tmp" not in str(e.value)
+
+
+def test_killed_saves_leave_the_old_or_the_new_file(tmp_path, small_model, linear_toy_model):
+    """Fault injection: a process saving two models in turn over one file is killed at random
+    moments; the file always loads as exactly one of them."""
+    from helpers import kill_during
+
+    from torch_constraints.fileformat import load_checked
+
+    _, a = small_model
+    b = linear_toy_model
+    p = tmp_path / "m.pt"
+    digests = {a.save(p), b.save(p)}
+
+    def loop():
+        while True:
+            a.save(p)
+            b.save(p)
+
+    def check():
+        assert load_checked(p)[1] in digests
+
+    kill_during(loop, check)

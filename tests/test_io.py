@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import io
 import math
+import os
 import re
 import struct
+import sys
 import tempfile
 import warnings
 import zipfile
@@ -281,3 +283,129 @@ def test_groups_out_of_int64_range(tmp_path, suffix):
         warnings.simplefilter("error", RuntimeWarning)
         with pytest.raises(ValueError, match="groups"):
             tc.read_recording(p)
+
+
+# --------------------------------------------------------------------------- hostile files
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+from io_limits import bomb_npz  # noqa: E402  (the crafted file the benchmark measures)
+
+
+def _peak_mib(fn) -> float:
+    """Peak memory that numpy and Python allocate in ``fn()`` (tracemalloc), in MiB."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
+
+
+def test_npz_bomb_in_an_ignored_array_is_never_decompressed(tmp_path):
+    """A 3 MB file with a 3 GiB array the reader does not use: read with little memory (every
+    array was decompressed, 3 GB)."""
+    p = tmp_path / "bomb.npz"
+    bomb_npz(p, "junk")
+    assert p.stat().st_size < 4e6
+    rec = []
+    assert _peak_mib(lambda: rec.append(tc.read_recording(p))) < 100
+    assert rec[0].X.shape == (10, 2)
+
+
+@pytest.mark.parametrize("key", ["X", "N"])
+def test_npz_bomb_in_a_used_array_is_refused_from_its_header(tmp_path, key):
+    """A used array that claims gigabytes from megabytes is refused before it is read, with
+    the way to read it anyway."""
+    p = tmp_path / "bomb.npz"
+    bomb_npz(p, key)
+
+    def read():
+        with pytest.raises(ValueError, match=rf"array '{key}' claims 3072 MiB .* max_bytes="):
+            tc.read_recording(p)
+
+    assert _peak_mib(read) < 100
+
+
+def test_npz_limit_can_be_raised(tmp_path):
+    p = tmp_path / "r.npz"
+    np.savez(p, X=np.zeros((3000, 2)), U=np.zeros((3000, 2)))  # stored, not compressed
+    assert tc.read_recording(p).X.shape == (3000, 2)
+    with pytest.raises(ValueError, match="refused above 0 MiB"):
+        tc.read_recording(p, max_bytes=1000)
+    assert tc.read_recording(p, max_bytes=48000).U.shape == (3000, 2)
+
+
+def test_non_zip_npz_is_named_so(tmp_path):
+    p = tmp_path / "r.npz"
+    np.save(tmp_path / "plain.npy", np.zeros(3))
+    p.write_bytes((tmp_path / "plain.npy").read_bytes())
+    with pytest.raises(ValueError, match="not a .npz file") as e:
+        tc.read_recording(p)
+    assert "pickle" not in str(e.value)
+
+
+def test_csv_header_check_is_linear_in_the_columns(tmp_path):
+    """50 000 columns: the header checks (duplicates, unknown columns, x/u blocks) scale
+    linearly (they took 37 s, quadratic); the timing is in results/io_limits.md."""
+    n = 25_000
+    p = tmp_path / "wide.csv"
+    header = [f"x{i}" for i in range(n)] + [f"u{i}" for i in range(n)]
+    p.write_text(",".join(header) + "\n" + ",".join(["1"] * (2 * n)) + "\n")
+    with time_limit(15, "a 50k-column CSV"):
+        rec = tc.read_recording(p)
+    assert rec.X.shape == (1, n) and rec.U.shape == (1, n)
+    p.write_text(",".join(header + ["x7"]) + "\n")
+    with time_limit(15, "a 50k-column CSV"), pytest.raises(ValueError, match="duplicate column"):
+        tc.read_recording(p)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_group_labels_above_2_53_stay_distinct(tmp_path, suffix):
+    """Integer labels that float64 would merge (2**53 and 2**53 + 1) stay two groups."""
+    g = np.array([2**53, 2**53 + 1, 2**53 + 1, 2**62 + 7], dtype=np.int64)
+    X, U = np.arange(8.0).reshape(4, 2), np.ones((4, 2))
+    p = tmp_path / f"r{suffix}"
+    if suffix == ".npz":
+        np.savez(p, X=X, U=U, groups=g)
+    else:
+        tc.io.write_csv(p, X, U, g)
+    rec = tc.read_recording(p)
+    assert rec.groups.dtype == np.int64 and rec.groups.tolist() == g.tolist()
+
+
+def test_float_group_labels_beyond_2_53_are_refused(tmp_path):
+    p = tmp_path / "r.npz"
+    np.savez(p, X=np.ones((2, 1)), U=np.ones((2, 1)), groups=np.array([2.0**60, 1.0]))
+    with pytest.raises(ValueError, match="2\\*\\*53"):
+        tc.read_recording(p)
+
+
+def test_csv_byte_order_mark_and_semicolons(tmp_path):
+    """A file saved as "CSV UTF-8" (byte-order mark) and a ``;``-separated one read."""
+    p = tmp_path / "r.csv"
+    p.write_bytes(b"\xef\xbb\xbfx0,u0,u1\n1,2,3\n4,5,6\n")
+    rec = tc.read_recording(p)
+    assert rec.X.tolist() == [[1.0], [4.0]] and rec.U.tolist() == [[2.0, 3.0], [5.0, 6.0]]
+    p.write_text("x0;u0;group\n1;2;7\n3;4;8\n")
+    rec = tc.read_recording(p)
+    assert rec.U.tolist() == [[2.0], [4.0]] and rec.groups.tolist() == [7, 8]
+
+
+@pytest.mark.parametrize("cell", ["1_000", "\u0661\u0662", "\uff11", "1e1_0"])
+def test_csv_refuses_digit_separators_and_non_ascii_digits(tmp_path, cell):
+    p = tmp_path / "r.csv"
+    p.write_text(f"x0,u0\n1,2\n3,{cell}\n", encoding="utf-8")
+    with pytest.raises(ValueError, match=r"line 3, column u0: not a number"):
+        tc.read_recording(p)
+
+
+def test_folders_and_pipes_are_named_so(tmp_path):
+    with pytest.raises(ValueError, match="is a folder, not a data file"):
+        tc.read_recording(tmp_path)
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match="not a regular file"):
+        tc.read_recording(fifo)  # refused before opening it (opening a FIFO would block)
+    with pytest.raises(FileNotFoundError, match="no data file"):
+        tc.read_recording(tmp_path / "none.csv")

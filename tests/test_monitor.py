@@ -104,3 +104,27 @@ def test_solves_on_some_problems_are_logged_under_those_problems(tmp_path):
     assert models.ranks.tolist() == [1, 0]
     scalars = set(events(models.run_dir).Tags()["scalars"])
     assert {t.split("/")[0] for t in scalars if "/polish/" in t} == {"problem0"}
+
+
+def test_runs_started_at_once_get_their_own_folders(tmp_path):
+    """Processes creating the default-named run folder in one log_dir at the same moment: each
+    gets its own folder (a check-then-create collided)."""
+    import time
+
+    from torch_constraints.monitor import new_run_dir
+
+    pids, start = [], time.time() + 0.3
+    for _ in range(6):
+        pid = os.fork()
+        if pid == 0:
+            code = 1
+            try:
+                while time.time() < start:
+                    pass
+                new_run_dir(tmp_path / "logs", "same-second", 2, 1)
+                code = 0
+            finally:
+                os._exit(code)
+        pids.append(pid)
+    assert [os.waitstatus_to_exitcode(os.waitpid(p, 0)[1]) for p in pids] == [0] * 6
+    assert len(list((tmp_path / "logs").iterdir())) == 6

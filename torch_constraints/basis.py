@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from ._cancel import checkpoint
 from .choices import CENTRES, check_choice
 
 __all__ = ["RBFBasis", "grid_centres", "kmeans_centres"]
@@ -106,6 +107,7 @@ def kmeans_centres(X: Tensor, M: int, seed: int = 0, iters: int = 50) -> Tensor:
         C = torch.cat([C, c], dim=1)
         d2 = torch.minimum(d2, ((X - c) ** 2).sum(-1))
     for _ in range(iters):
+        checkpoint()  # k-means of a large batch: a split batch's worker stops here
         lab = torch.cdist(X, C).argmin(-1)  # (B, N)
         onehot = torch.nn.functional.one_hot(lab, M).to(X.dtype)  # (B, N, M)
         cnt = onehot.sum(1)  # (B, M)

@@ -24,6 +24,7 @@ import sys
 import time
 from pathlib import Path
 
+from ._files import atomic_write
 from .choices import CENTRES, METHODS, REFINES
 
 PROG = "torch-constraints"
@@ -240,10 +241,11 @@ def cmd_fit(args) -> int:
         )
     seconds = time.perf_counter() - t0
     try:
-        model.save(out)
+        digest = model.save(out)
         meta = {
             "format": SIDECAR_FORMAT,
-            "version": 1,
+            "version": 2,
+            "model_sha256": digest,
             "data": os.fspath(Path(args.data).resolve()),
             "features": spec,
             "options": options,
@@ -252,7 +254,8 @@ def cmd_fit(args) -> int:
             "seconds": seconds,
             "run_dir": model.run_dir,
         }
-        _sidecar(out).write_text(json.dumps(meta, indent=2) + "\n")
+        text = (json.dumps(meta, indent=2) + "\n").encode()
+        atomic_write(_sidecar(out), lambda f: f.write(text))  # after the model: tied by its digest
     except OSError as e:
         raise CLIError(f"cannot write the model to {out}: {e}") from e
     cfg = model.config
@@ -273,16 +276,17 @@ def cmd_fit(args) -> int:
 
 # ------------------------------------------------------------------------------ evaluate
 def _load_model(path: Path, device, urdf_override: str | None):
-    from . import api
+    from .fileformat import load_checked
 
     side = _sidecar(path)
-    spec = None
+    spec, digest = None, None
     if side.is_file():
         try:
             meta = json.loads(side.read_text())
-            spec = meta["features"] if meta.get("format") == SIDECAR_FORMAT else None
-        except (ValueError, KeyError, TypeError) as e:
-            raise CLIError(f"{side}: not a readable model sidecar ({e})") from None
+            if meta.get("format") == SIDECAR_FORMAT:
+                spec, digest = meta["features"], meta.get("model_sha256")  # version 1: no digest
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise CLIError(f"{side}: not a readable model sidecar ({type(e).__name__}: {e})") from None
     features = None
     if spec is not None:
         if spec.get("kind") != "jacobian":
@@ -292,8 +296,14 @@ def _load_model(path: Path, device, urdf_override: str | None):
             raise CLIError(f"{side} names the URDF {urdf}, which is missing: pass --urdf FILE")
         features, _ = jacobian_features(urdf, spec["links"], spec["joints"], spec["rows"], device=device)
     try:
-        return api.load(path, map_location=device, features=features), spec
+        model, _ = load_checked(path, device, features, digest)
+        return model, spec
     except ValueError as e:
+        if "not the model file that was saved" in str(e):
+            raise CLIError(
+                f"{side.name} belongs to another fit than {path} (an interrupted or mixed-up "
+                f"write): fit again, or delete {side.name} if {path} needs no --features"
+            ) from None
         if features is None and "Alg. 1" in str(e):
             raise CLIError(
                 f"{path} was learnt with --features (Algorithm 1); its features are described in "

@@ -13,8 +13,10 @@ differ from fit to fit).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import secrets
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -24,8 +26,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ._files import atomic_write, dir_lock, remove_stale
 from .api import learn_constraints
-from .fileformat import load
+from .fileformat import load_checked
 from .model import LearnedConstraints
 
 __all__ = ["ConstraintEnsemble", "learn_ensemble", "load_ensemble"]
@@ -88,17 +91,27 @@ class ConstraintEnsemble:
 
     def save(self, directory: str | os.PathLike) -> None:
         """Write the members to ``directory`` (created), one model file each
-        (:meth:`LearnedConstraints.save`), and a manifest ``ensemble.json`` naming them, last
-        (a directory without it is not an ensemble). Read back with :func:`load_ensemble`."""
+        (:meth:`LearnedConstraints.save`), and a manifest ``ensemble.json`` naming them and
+        their SHA-256, last. Read back with :func:`load_ensemble`.
+
+        A save over an earlier ensemble writes its members under new names and replaces the
+        manifest atomically, and only then removes the earlier members: a save that is killed
+        leaves the earlier ensemble or the new one, whole, never a mix. Saves to one folder
+        from several processes take turns (a lock in the folder)."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        names = [f"member_{k}.pt" for k in range(len(self.members))]
-        for m, name in zip(self.members, names, strict=True):
-            m.save(directory / name)
-        manifest = {"format": _FORMAT, "members": names}
-        tmp = directory / (_MANIFEST + ".tmp")
-        tmp.write_text(json.dumps(manifest, indent=1))
-        os.replace(tmp, directory / _MANIFEST)
+        with dir_lock(directory):
+            remove_stale(directory)  # of saves that were killed
+            tag = secrets.token_hex(4)
+            names = [f"member_{k}-{tag}.pt" for k in range(len(self.members))]
+            digests = [m.save(directory / name) for m, name in zip(self.members, names, strict=True)]
+            manifest = {"format": _FORMAT, "version": 2, "members": names, "sha256": digests}
+            text = (json.dumps(manifest, indent=1) + "\n").encode()
+            atomic_write(directory / _MANIFEST, lambda f: f.write(text))
+            for old in directory.glob("member_*.pt"):  # earlier saves' members
+                if old.name not in names:
+                    with contextlib.suppress(OSError):
+                        old.unlink()
 
     @property
     def dtype(self) -> torch.dtype:
@@ -195,11 +208,14 @@ def load_ensemble(
 ) -> ConstraintEnsemble:
     """Read an ensemble written by :meth:`ConstraintEnsemble.save`: every member through
     :func:`~torch_constraints.load` (its checks included; ``features`` for Algorithm 1 members).
-    A directory without a valid manifest, or a missing or bad member file, raises ``ValueError``
-    (``FileNotFoundError`` for a missing directory) naming it."""
+    A directory without a valid manifest, or a missing or bad member file, or one whose
+    SHA-256 is not the manifest's, raises ``ValueError`` (``FileNotFoundError`` for a missing
+    directory) naming it."""
     directory = Path(directory)
-    if not directory.is_dir():
+    if not directory.exists():
         raise FileNotFoundError(f"no ensemble directory at {directory}")
+    if not directory.is_dir():
+        raise ValueError(f"{directory} is a file, not an ensemble folder (a single model: use load())")
     path = directory / _MANIFEST
     try:
         manifest = json.loads(path.read_text())
@@ -215,9 +231,13 @@ def load_ensemble(
         or not all(isinstance(n, str) and Path(n).name == n for n in names)
     ):
         raise ValueError(f"{path} is not a torch_constraints ensemble manifest")
+    digests = manifest.get("sha256", [None] * len(names))
+    if not isinstance(digests, list) or len(digests) != len(names):
+        raise ValueError(f"{path} is not a torch_constraints ensemble manifest (its sha256 list)")
     members = []
-    for name in names:
+    for name, digest in zip(names, digests, strict=True):
         if not (directory / name).is_file():
             raise ValueError(f"{directory}: member file {name} named in {_MANIFEST} is missing")
-        members.append(load(directory / name, map_location=map_location, features=features))
+        model, _ = load_checked(directory / name, map_location, features, digest)
+        members.append(model)
     return ConstraintEnsemble(members)

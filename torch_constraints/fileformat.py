@@ -12,20 +12,21 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
+import pickle
 from collections.abc import Callable
 from pathlib import Path
 
 import torch
 from torch import Tensor
 
+from ._files import atomic_write
 from .basis import RBFBasis
 from .checks import wrap_features
 from .model import LearnedConstraints
 from .models import ConstraintModel, NullSpaceComponent
 from .policy import MLPPolicy, RBFPolicy
 
-__all__ = ["FORMAT_VERSION", "save", "load", "state"]
+__all__ = ["FORMAT_VERSION", "save", "load", "load_checked", "state"]
 
 #: version 2 adds each basis's per-column state scale; version 1 files (no scale) still load
 FORMAT_VERSION = 2
@@ -66,24 +67,15 @@ def state(model: LearnedConstraints) -> dict:
     }
 
 
-def save(model: LearnedConstraints, path: str | os.PathLike) -> None:
-    """Write ``model`` to ``path`` atomically (a temporary file, then a rename: an interrupted
-    save leaves an earlier file intact), with a SHA-256 of the contents. Features (Alg. 1) are
-    code and are not stored: pass them again to :func:`load`."""
-    path = Path(path)
+def save(model: LearnedConstraints, path: str | os.PathLike) -> str:
+    """Write ``model`` to ``path`` atomically (:func:`torch_constraints._files.atomic_write`: a
+    temporary file, then a rename; an interrupted save leaves the earlier file intact), with a
+    SHA-256 of the contents, which is returned. Features (Alg. 1) are code and are not stored:
+    pass them again to :func:`load`."""
     st = _to_cpu(state(model))
     st["sha256"] = _digest(st)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(st, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: torch.save(st, f))
+    return st["sha256"]
 
 
 def _policy_state(policy) -> dict | None:
@@ -128,19 +120,37 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
 
     Loading never runs code from the file (``torch.load(weights_only=True)``). A truncated,
     corrupted (SHA-256 of the contents, written by :meth:`LearnedConstraints.save`), foreign or
-    inconsistent file raises ``ValueError`` naming the file; a loaded model has predicted at its
-    own centres. Models learnt with ``features`` (Alg. 1)
-    need the same ``features`` callable again.
+    inconsistent file (shapes of the parts, the configuration's dimensions, widths) raises
+    ``ValueError`` naming the file; a loaded model has predicted at its own centres. Models
+    learnt with ``features`` (Alg. 1) need the same ``features`` callable again.
     """
+    return load_checked(path, map_location, features)[0]
+
+
+def load_checked(
+    path: str | os.PathLike, map_location=None, features: Callable | None = None, sha256: str | None = None
+) -> tuple[LearnedConstraints, str]:
+    """:func:`load`, and the file's SHA-256; with ``sha256``, a file of another digest raises
+    ``ValueError`` (a file that is not the one a manifest or sidecar names)."""
     path = Path(path)
-    if not path.is_file():
+    if path.is_dir():
+        hint = "; it holds an ensemble: use load_ensemble()" if (path / "ensemble.json").is_file() else ""
+        raise ValueError(f"{path} is a folder, not a model file{hint}")
+    if not path.exists():
         raise FileNotFoundError(f"no model file at {path}")
+    if not path.is_file():
+        raise ValueError(f"{path} is not a regular file (a pipe or device?), not a model file")
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # pickle/zip errors of many kinds: one clear message
-        raise ValueError(
-            f"{path} is not a readable torch_constraints model file ({type(e).__name__}: {e})"
-        ) from None
+    except pickle.UnpicklingError as e:
+        if "Unsupported global" in str(e):
+            raise ValueError(
+                f"{path} holds Python objects other than tensors and plain values: not a "
+                "torch_constraints model file (refused: loading never runs code from a file)"
+            ) from None
+        raise ValueError(f"{path} is not a readable torch_constraints model file (no tensors)") from None
+    except Exception as e:  # zip errors of many kinds: one clear message
+        raise ValueError(f"{path} is not a readable torch_constraints model file ({_reason(e)})") from None
     if not isinstance(state, dict) or state.get("format") != _FORMAT_NAME:
         raise ValueError(f"{path} is not a torch_constraints model file")
     version = state.get("version")
@@ -151,10 +161,12 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
         raise ValueError(f"{path} has no checksum: not written by LearnedConstraints.save()")
     if digest != _digest(state):
         raise ValueError(f"{path} is corrupted (its checksum does not match its contents)")
+    if sha256 is not None and digest != sha256:
+        raise ValueError(f"{path} is not the model file that was saved with it (another SHA-256)")
     try:
         model = _from_state(state, features)
         _smoke_test(model)
-        return model
+        return model, digest
     except ValueError as e:
         if str(path) in str(e):
             raise
@@ -162,7 +174,15 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
     except KeyError as e:
         raise ValueError(f"{path} is an incomplete torch_constraints model file (missing {e})") from None
     except Exception as e:  # a field of another type or shape: one clear message
-        raise ValueError(f"{path} is an inconsistent model file ({type(e).__name__}: {e})") from None
+        raise ValueError(f"{path} is an inconsistent model file ({_reason(e)})") from None
+
+
+def _reason(e: BaseException) -> str:
+    """``Type: first line of the message``, without advice to load unsafely."""
+    line = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    if "weights_only" in line:
+        line = "not a plain tensor file"
+    return f"{type(e).__name__}: {line}" if line else type(e).__name__
 
 
 def _digest(state: dict) -> str:
@@ -244,6 +264,25 @@ def _check_shapes(state: dict) -> None:
     for name, t, want in parts:
         if not isinstance(t, Tensor) or tuple(t.shape) != want:
             raise ValueError(f"{name} must have shape {want}, got {shape(t)}")
+    for name, t, _ in parts:  # widths and state scales: positive and finite
+        if "width" in name or "state scale" in name:
+            if not bool((torch.isfinite(t) & (t > 0)).all()):
+                raise ValueError(f"{name} must be positive and finite")
+    S = len(c["weights"])
+    E = state["eq10"]
+    if not isinstance(E, Tensor) or E.ndim != 2 or E.shape[0] != B or not S + 1 <= E.shape[1] <= R + 1:
+        raise ValueError(f"eq10 must have shape ({B}, K) with {S + 1} <= K <= {R + 1}, got {shape(E)}")
+    if not isinstance(state["ns_cost"], Tensor) or tuple(state["ns_cost"].shape) != (B,):
+        raise ValueError(f"ns_cost must have shape ({B},), got {shape(state['ns_cost'])}")
+    config = json.loads(state["config"])
+    if not isinstance(config, dict):
+        raise ValueError("its config must be a JSON object")
+    dims = [("state_dim", P)]
+    if n is not None or not state["has_features"]:
+        dims.append(("action_dim", n["weight"].shape[2] if n is not None else R))
+    for key, want in dims:
+        if key in config and config[key] != want:
+            raise ValueError(f"its config says {key}={config[key]!r}, its tensors {want}")
 
 
 def _from_state(state: dict, features: Callable | None) -> LearnedConstraints:

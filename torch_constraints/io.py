@@ -11,13 +11,18 @@ row indices).
 from __future__ import annotations
 
 import csv
+import io
+import math
 import os
 import re
 import zipfile
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from ._files import atomic_write
 
 __all__ = ["Recording", "read_recording", "write_csv", "TRUTH_KEYS"]
 
@@ -56,11 +61,57 @@ def _numeric(path: Path, name: str, A) -> np.ndarray:
     return A.astype(np.float64)
 
 
-def _read_npz(path: Path) -> dict:
+#: arrays of an ``.npz`` recording that are read (the others are not decompressed)
+_NPZ_KEYS = ("X", "U", "groups", *TRUTH_KEYS)
+#: an array may claim this many bytes whatever its compressed size ...
+NPZ_MIN_LIMIT = 64 * 2**20
+#: ... and above that at most this many times its compressed size (float data compresses a
+#: few times at most; a crafted file claims gigabytes from a few megabytes)
+NPZ_MAX_RATIO = 20
+
+
+def _read_npz(path: Path, max_bytes: int | None = None) -> dict:
+    """The arrays of :data:`_NPZ_KEYS` in ``path``. Each array's size is read from its header
+    and checked before the array is: at most ``max_bytes``, by default the larger of
+    :data:`NPZ_MIN_LIMIT` and :data:`NPZ_MAX_RATIO` times its compressed size."""
+    from numpy.lib import format as npy
+
     try:
-        with np.load(path, allow_pickle=False) as f:
-            return {k: f[k] for k in f.files}
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
+        with zipfile.ZipFile(path) as z:
+            infos = {i.filename[:-4]: i for i in z.infolist() if i.filename.endswith(".npy")}
+            out = {}
+            for k in _NPZ_KEYS:
+                if k not in infos:
+                    continue
+                info = infos[k]
+                with z.open(info) as f:
+                    version = npy.read_magic(f)
+                    read = npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0
+                    shape, _, dtype = read(f)
+                if dtype.hasobject:
+                    _fail(path, f"array {k!r} holds Python objects (refused: never unpickled)")
+                size = math.prod(shape) * dtype.itemsize
+                limit = (
+                    max_bytes
+                    if max_bytes is not None
+                    else max(NPZ_MIN_LIMIT, NPZ_MAX_RATIO * info.compress_size)
+                )
+                if size > limit:
+                    _fail(
+                        path,
+                        f"array {k!r} claims {size / 2**20:.0f} MiB {tuple(shape)} from "
+                        f"{info.compress_size / 2**20:.1f} MiB stored; refused above "
+                        f"{limit / 2**20:.0f} MiB (a corrupt or crafted file? read_recording(..., "
+                        "max_bytes=) raises the limit)",
+                    )
+                with z.open(info) as f:
+                    out[k] = npy.read_array(f, allow_pickle=False)
+            return out
+    except zipfile.BadZipFile:
+        _fail(path, "not a .npz file (an .npz is a zip archive of .npy arrays, as numpy.savez writes)")
+    except (ValueError, OSError, EOFError) as e:
+        if str(path) in str(e):
+            raise
         _fail(path, f"not a readable .npz file ({type(e).__name__}: {e})")
     except MemoryError:
         _fail(path, "an array header claims more memory than this machine has (corrupt file?)")
@@ -69,10 +120,10 @@ def _read_npz(path: Path) -> dict:
 
 
 def _column_block(path: Path, header: list[str], prefix: str) -> list[int]:
-    pat = re.compile(rf"{prefix}(\d+)$")
+    pat = re.compile(rf"{prefix}(\d+)$", re.ASCII)
     found = {int(m.group(1)): i for i, h in enumerate(header) if (m := pat.match(h))}
     if not found:
-        _fail(path, f"no {prefix}0, {prefix}1, … columns (header: {', '.join(header)})")
+        _fail(path, f"no {prefix}0, {prefix}1, … columns (header: {_few(header)})")
     n = max(found) + 1
     if n > len(found):  # a gap: list a few (an index like x1000000 must not list them all)
         missing = [f"{prefix}{k}" for k in range(min(n, len(found) + 5)) if k not in found]
@@ -81,17 +132,48 @@ def _column_block(path: Path, header: list[str], prefix: str) -> list[int]:
     return [found[k] for k in range(n)]
 
 
+def _few(names: list[str], k: int = 8) -> str:
+    more = f", … ({len(names)} in all)" if len(names) > k else ""
+    return ", ".join(map(repr, names[:k])) + more
+
+
 def _lines(lines: list[int]) -> str:
     more = f" (+{len(lines) - 5} more)" if len(lines) > 5 else ""
     return ", ".join(map(str, lines[:5])) + more
 
 
+def _number(cell: str) -> float:
+    """A CSV cell as a float: Python's ``float`` syntax in ASCII, without ``_`` separators
+    (``float`` also takes ``1_000`` and non-ASCII digits, which a recording should not hold)."""
+    if "_" in cell or not cell.isascii():
+        raise ValueError(cell)
+    return float(cell)
+
+
+def _label(cell: str) -> int:
+    """A group label, exactly: an integer, or a float with an integer value up to 2**53."""
+    c = cell.strip()
+    if "_" in c or not c.isascii():
+        raise ValueError(cell)
+    try:
+        return int(c)
+    except ValueError:
+        v = float(c)
+        if not (math.isfinite(v) and v == round(v) and abs(v) <= 2.0**53):
+            raise ValueError(cell) from None
+        return int(v)
+
+
 def _read_csv(path: Path) -> dict:
-    """Columns ``x*``, ``u*`` and ``group`` of a CSV file; errors name the file's line numbers."""
+    """Columns ``x*``, ``u*`` and ``group`` of a CSV file (``,`` or ``;`` separated, a UTF-8
+    byte-order mark allowed); errors name the file's line numbers."""
     rows, lines = [], []
     try:
-        with open(path, newline="") as f:
-            reader = csv.reader(f)
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            first = f.readline()
+            delimiter = ";" if ";" in first and "," not in first else ","
+            f.seek(0)  # (utf-8-sig drops the byte-order mark again)
+            reader = csv.reader(f, delimiter=delimiter)
             for row in reader:
                 if row and any(c.strip() for c in row):
                     rows.append(row)
@@ -101,29 +183,36 @@ def _read_csv(path: Path) -> dict:
     if not rows:
         _fail(path, "empty file (expected a header x0,…,u0,…)")
     header, body, body_lines = [h.strip() for h in rows[0]], rows[1:], lines[1:]
-    dup = sorted({h for h in header if header.count(h) > 1})
+    dup = sorted(h for h, c in Counter(header).items() if c > 1)
     if dup:
-        _fail(path, f"duplicate column(s) {', '.join(dup)}")
+        _fail(path, f"duplicate column(s) {_few(dup)}")
     xi, ui = _column_block(path, header, "x"), _column_block(path, header, "u")
-    gi = [header.index("group")] if "group" in header else []
-    used = xi + ui + gi
-    unknown = [h for i, h in enumerate(header) if i not in used]
+    gi = header.index("group") if "group" in header else None
+    used = xi + ui
+    taken = set(used) | ({gi} if gi is not None else set())
+    unknown = [h for i, h in enumerate(header) if i not in taken]
     if unknown:
-        _fail(
-            path,
-            f"unknown column(s) {', '.join(map(repr, unknown))} (expected x0…, u0…, optional group)",
-        )
+        _fail(path, f"unknown column(s) {_few(unknown)} (expected x0…, u0…, optional group)")
     if not body:
         _fail(path, "no data rows after the header")
     data = np.empty((len(body), len(used)))
+    labels = np.empty(len(body), dtype=np.int64) if gi is not None else None
     for r, (row, ln) in enumerate(zip(body, body_lines, strict=True)):
         if len(row) != len(header):
             _fail(path, f"line {ln} has {len(row)} fields, the header has {len(header)}")
         for j, c in enumerate(used):
             try:
-                data[r, j] = float(row[c])
+                data[r, j] = _number(row[c])
             except ValueError:
                 _fail(path, f"line {ln}, column {header[c]}: not a number: {row[c]!r}")
+        if labels is not None:
+            try:
+                v = _label(row[gi])
+                if not -(2**63) <= v < 2**63:
+                    raise ValueError(row[gi])
+                labels[r] = v
+            except ValueError:
+                _fail(path, f"line {ln}, column group: not an integer label: {row[gi]!r}")
     bad = ~np.isfinite(data)
     if bad.any():
         rr = np.flatnonzero(bad.any(1))
@@ -133,21 +222,44 @@ def _read_csv(path: Path) -> dict:
             f"NaN/Inf in {len(rr)} row(s), at line(s) {_lines([body_lines[i] for i in rr])} "
             f"(first: line {body_lines[r0]}, column {header[c0]} = {body[r0][c0].strip()!r})",
         )
-    nx, nu = len(xi), len(ui)
-    out = {"X": data[:, :nx], "U": data[:, nx : nx + nu]}
-    if gi:
-        out["groups"] = data[:, -1]
+    nx = len(xi)
+    out = {"X": data[:, :nx], "U": data[:, nx:]}
+    if labels is not None:
+        out["groups"] = labels
     return out
 
 
-def read_recording(path: str | os.PathLike) -> Recording:
-    """Read and check a recording (see the module docstring for the formats)."""
+def _groups(path: Path, g: np.ndarray, N: int) -> np.ndarray:
+    """Group labels as exact int64: integer arrays as they are, float arrays only with integer
+    values up to 2**53 (beyond, float64 has merged distinct labels already)."""
+    if g.shape != (N,):
+        _fail(path, f"groups must have shape ({N},), got {g.shape}")
+    if g.dtype == bool or np.issubdtype(g.dtype, np.integer):
+        if g.dtype == np.uint64 and g.size and int(g.max()) >= 2**63:
+            _fail(path, "groups must hold integer labels below 2**63")
+        return g.astype(np.int64)
+    gf = _numeric(path, "groups", g)
+    if not np.isfinite(gf).all() or (gf != np.round(gf)).any() or (np.abs(gf) > 2.0**53).any():
+        _fail(
+            path,
+            "groups must hold integer labels (as floats: values up to 2**53; store larger as integers)",
+        )
+    return gf.astype(np.int64)
+
+
+def read_recording(path: str | os.PathLike, max_bytes: int | None = None) -> Recording:
+    """Read and check a recording (see the module docstring for the formats). ``max_bytes``:
+    the most memory one ``.npz`` array may claim (default: :func:`_read_npz`'s limit, which
+    refuses decompression bombs)."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"no data file at {path}")
+    if not path.is_file():
+        kind = "a folder" if path.is_dir() else "not a regular file (a pipe or device?)"
+        _fail(path, f"is {kind}, not a data file")
     suffix = path.suffix.lower()
     if suffix == ".npz":
-        raw = _read_npz(path)
+        raw = _read_npz(path, max_bytes)
     elif suffix == ".csv":
         raw = _read_csv(path)
     else:
@@ -164,15 +276,7 @@ def read_recording(path: str | os.PathLike) -> Recording:
     _bad_rows(path, "X", X)
     _bad_rows(path, "U", U)
     N, Q = U.shape
-    groups = None
-    if "groups" in raw:
-        g = np.asarray(raw["groups"])
-        if g.shape != (N,):
-            _fail(path, f"groups must have shape ({N},), got {g.shape}")
-        gf = _numeric(path, "groups", g)
-        if not np.isfinite(gf).all() or (gf != np.round(gf)).any() or (np.abs(gf) > 2.0**62).any():
-            _fail(path, "groups must hold integer labels (|label| <= 2**62)")
-        groups = gf.astype(np.int64)
+    groups = _groups(path, np.asarray(raw["groups"]), N) if "groups" in raw else None
     truth = {}
     for k, shape in TRUTH_KEYS.items():
         if k not in raw:
@@ -187,13 +291,18 @@ def read_recording(path: str | os.PathLike) -> Recording:
 
 
 def write_csv(path: str | os.PathLike, X, U, groups=None) -> None:
-    """Write ``X``, ``U`` (and ``groups``) in the CSV layout :func:`read_recording` reads."""
+    """Write ``X``, ``U`` (and integer ``groups``, exactly) in the CSV layout
+    :func:`read_recording` reads, atomically."""
     X, U = np.asarray(X, dtype=np.float64), np.asarray(U, dtype=np.float64)
     header = [f"x{i}" for i in range(X.shape[1])] + [f"u{i}" for i in range(U.shape[1])]
-    cols = [X, U]
+    labels = None
     if groups is not None:
         header.append("group")
-        cols.append(np.asarray(groups, dtype=np.float64)[:, None])
-    data = np.concatenate(cols, 1)
-    fmt = ["%.17g"] * (X.shape[1] + U.shape[1]) + (["%d"] if groups is not None else [])
-    np.savetxt(path, data, delimiter=",", header=",".join(header), comments="", fmt=fmt)
+        labels = _groups(Path(path), np.asarray(groups), X.shape[0]).tolist()
+    buf = io.StringIO()
+    buf.write(",".join(header) + "\n")
+    for n, row in enumerate(np.concatenate([X, U], 1).tolist()):
+        cells = [repr(v) for v in row] + ([str(labels[n])] if labels is not None else [])
+        buf.write(",".join(cells) + "\n")
+    text = buf.getvalue().encode()
+    atomic_write(path, lambda f: f.write(text))

@@ -257,11 +257,12 @@ class LearnedConstraints:
 
         return state(self)
 
-    def save(self, path: str | os.PathLike) -> None:
-        """Write the model to ``path`` (:func:`torch_constraints.fileformat.save`)."""
+    def save(self, path: str | os.PathLike) -> str:
+        """Write the model to ``path`` atomically and return the file's SHA-256
+        (:func:`torch_constraints.fileformat.save`)."""
         from .fileformat import save
 
-        save(self, path)
+        return save(self, path)
 
     def to(self, device=None, dtype: torch.dtype | None = None) -> LearnedConstraints:
         """Move the model (in place) and return it."""

@@ -37,17 +37,21 @@ LOG_PROBLEMS = 4
 
 def new_run_dir(log_dir, run_name: str | None, algorithm: int, batch: int) -> str:
     """``log_dir/run_name``, created; default name ``YYYYmmdd-HHMMSS-alg{1,2}[-B{batch}]``; an
-    existing folder of that name gets a ``-2``, ``-3``… suffix instead of being mixed into."""
+    existing folder of that name gets a ``-2``, ``-3``… suffix instead of being mixed into (an
+    atomic create: two runs started at once get two folders)."""
     if run_name is None:
         run_name = time.strftime("%Y%m%d-%H%M%S") + f"-alg{algorithm}" + (f"-B{batch}" if batch > 1 else "")
     elif not re.fullmatch(r"[\w.\-]+", run_name):
         raise ValueError(f"run_name must be a plain folder name (letters, digits, . _ -), got {run_name!r}")
     root = Path(log_dir)
+    root.mkdir(parents=True, exist_ok=True)
     path, k = root / run_name, 2
-    while path.exists():
-        path, k = root / f"{run_name}-{k}", k + 1
-    path.mkdir(parents=True)
-    return os.fspath(path)
+    while True:
+        try:
+            path.mkdir()  # fails if another run took the name first
+            return os.fspath(path)
+        except FileExistsError:
+            path, k = root / f"{run_name}-{k}", k + 1
 
 
 def _scalars(writer, tag: str, values, start: int = 0) -> None:

@@ -167,3 +167,14 @@ def test_leave_one_group_out_residuals_are_reproducible():
     beta = next(candidate_bases(d.X[None], (50,), "auto", 0, (1.0,)))[1]
     first = loo_residuals(beta, Un, d.traj)
     assert all(torch.equal(first, loo_residuals(beta, Un, d.traj)) for _ in range(3))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_actions_in_fewer_directions_than_q(dtype):
+    """Actions along one direction of Q = 2 (a singular u-covariance): the closed form reads a
+    spectrum in float32 as in float64 (its Cholesky failed in float32: the long hypothesis
+    profile's example, N = 2)."""
+    X = torch.tensor([[0.3], [-0.8]], dtype=torch.float64)
+    U = torch.tensor([[1.0, -0.4], [-0.5, 0.2]], dtype=torch.float64)
+    m = tc.learn_constraints(X, U, dtype=dtype, ns_basis=1, constraint_basis=2)
+    assert m.rank in (0, 1, 2) and bool(torch.isfinite(m.projection(X)).all())

@@ -102,3 +102,37 @@ def test_merged_logs_of_batch_parts():
     assert bool((out[2][1][:, :2] == 3).all())
     refine = out[3][1]
     assert bool(refine[:, :2].isnan().all()) and bool((refine[:, 2] == 5).all())
+
+
+_INTERRUPTED_FIT = r"""
+import os, signal, sys, threading, time
+import torch
+import torch_constraints as tc
+from torch_constraints.systems import toy
+
+torch.set_num_threads(2)
+d = toy.generate("sinusoidal", 300, trials=64, seed=0)
+threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+t0 = time.perf_counter()
+try:
+    tc.learn_constraints(d.X, d.U, workers=2, ns_basis=25, constraint_basis=25)
+    print("finished")  # not interrupted: the fit was too short for the test
+except KeyboardInterrupt:
+    alive = [t.name for t in threading.enumerate() if t is not threading.main_thread()]
+    print(f"interrupted after {time.perf_counter() - t0:.1f} s; other threads: {alive}")
+"""
+
+
+def test_ctrl_c_stops_the_worker_threads(tmp_path):
+    """SIGINT during a batch split over threads: KeyboardInterrupt reaches the caller once
+    every worker has stopped, and the process exits normally (it aborted with ``terminate
+    called without an active exception`` while workers ran on)."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", _INTERRUPTED_FIT], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "interrupted after" in r.stdout and "other threads: []" in r.stdout, r.stdout + r.stderr
+    assert "terminate called" not in r.stderr
+    seconds = float(r.stdout.split("interrupted after ")[1].split(" s")[0])
+    assert seconds < 6  # signalled at 1.5 s: stopped at the next iteration, not at the end of the fit

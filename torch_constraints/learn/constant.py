@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import torch
 from torch import Tensor
 
+from .._cancel import checkpoint
 from ..basis import RBFBasis
 from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases, loo_residuals, pick_bases
 from .refine import REFINE_WIDTHS, hat_basis, lstsq_weights
@@ -82,7 +83,9 @@ def predictability_spectrum(R: Tensor, U: Tensor, weight: Tensor | None = None) 
 def _pencil(C: Tensor, G: Tensor) -> tuple[Tensor, Tensor]:
     """:func:`predictability_spectrum` of the sums ``C``, ``G`` ``(B, Q, Q)``."""
     eye = torch.eye(G.shape[-1], dtype=G.dtype, device=G.device)
-    G = G + (1e-12 * G.diagonal(dim1=-2, dim2=-1).sum(-1) + torch.finfo(G.dtype).tiny)[:, None, None] * eye
+    fi = torch.finfo(G.dtype)
+    rel = max(1e-12, 100 * fi.eps)  # a singular G (u in fewer than Q directions): float32 too
+    G = G + (rel * G.diagonal(dim1=-2, dim2=-1).sum(-1) + fi.tiny)[:, None, None] * eye
     L = torch.linalg.cholesky(G)
     Li = torch.linalg.solve_triangular(L, eye.expand_as(G), upper=False)
     rho, Y = torch.linalg.eigh(Li @ C @ Li.transpose(1, 2))
@@ -172,6 +175,7 @@ class ConstantRows:
         cands, Cs, ks, gaps, ambs = [], [], [], [], []
         G = Un.transpose(1, 2) @ Un
         for cand, beta in candidate_bases(X, sizes, self.centres, self.seed, REFINE_WIDTHS):
+            checkpoint()  # a split batch's worker stops here when interrupted
             R = loo_residuals(beta, Un, groups)
             C = R.transpose(1, 2) @ R
             k_c, gap_c, amb_c = null_dimension(_pencil(C, G)[0])

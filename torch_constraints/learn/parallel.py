@@ -11,14 +11,17 @@ state-dependent rows can amplify (design notes, "Threads: splitting a batch").
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from .._cancel import cancellable
 from ..models import ConstraintModel, NullSpaceComponent, pad_rows
 from .record import TrainInfo
 
@@ -55,31 +58,70 @@ def n_workers(workers: int | str, X: Tensor) -> int:
 def run_split(part: Callable[[int, Tensor], Fit], B: int, n: int, device) -> Fit:
     """``part(i, idx)`` on ``n`` consecutive parts ``idx`` of the ``B`` problems, in ``n``
     threads with ``torch.get_num_threads() // n`` torch threads each (restored after), joined
-    by :func:`join_fits`. An error in a part is re-raised here."""
+    by :func:`join_fits`. An error in a part is re-raised here; an interrupt here (Ctrl-C) stops
+    the workers at their solvers' next iteration and is re-raised once they have ended."""
     parts = torch.arange(B, device=device).tensor_split(n)
     out: list = [None] * n
     errors: list = [None] * n
 
+    stop = threading.Event()
+    ended = [threading.Event() for _ in range(n)]
+
     def work(i: int, idx: Tensor) -> None:
         try:
-            out[i] = part(i, idx)
+            with cancellable(stop):
+                out[i] = part(i, idx)
         except BaseException as e:  # re-raised in the caller's thread
             errors[i] = e
+        finally:
+            ended[i].set()
+
+    def wait_all() -> None:
+        # events first, not Thread.join: a join interrupted by Ctrl-C can leave the thread
+        # reported as ended while it runs on (CPython 3.11)
+        for ev in ended:
+            while not ev.wait(0.25):  # wakes up to take a pending Ctrl-C
+                pass
+        for th in pool[:started]:
+            th.join()  # ending: returns at once
 
     threads = torch.get_num_threads()
     torch.set_num_threads(max(1, threads // n))
+    pool = [threading.Thread(target=work, args=(i, idx), daemon=True) for i, idx in enumerate(parts)]
+    started = 0
     try:
-        pool = [threading.Thread(target=work, args=(i, idx), daemon=True) for i, idx in enumerate(parts)]
-        for th in pool:
-            th.start()
-        for th in pool:
-            th.join()
+        with _no_sigint():  # the workers inherit the mask: Ctrl-C goes to this thread
+            for th in pool:
+                th.start()
+                started += 1
+        wait_all()
+    except BaseException:  # Ctrl-C reaches this thread only: stop the workers, then re-raise
+        stop.set()
+        for ev in ended[started:]:
+            ev.set()  # never started
+        wait_all()
+        raise
     finally:
         torch.set_num_threads(threads)
     for e in errors:
         if e is not None:
             raise e
     return join_fits(out)
+
+
+@contextlib.contextmanager
+def _no_sigint() -> Iterator[None]:
+    """SIGINT blocked in this thread for the block (POSIX; elsewhere nothing): threads started
+    here block it too, so the kernel hands Ctrl-C to the main thread, which stops them."""
+    mask = getattr(signal, "pthread_sigmask", None)
+    if mask is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = mask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        mask(signal.SIG_SETMASK, old)
 
 
 def merge_logs(logs: Sequence[list], sizes: Sequence[int]) -> list:

@@ -17,6 +17,7 @@ from collections.abc import Iterator
 import torch
 from torch import Tensor
 
+from .._cancel import checkpoint
 from ..basis import RBFBasis, length_unit, normalised_gaussians
 
 __all__ = ["loo_residuals", "candidate_bases", "pick_bases", "GRID_SIZES", "KMEANS_SIZES"]
@@ -45,6 +46,7 @@ def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
     order = torch.argsort(groups, stable=True)
     counts = torch.unique_consecutive(groups[order], return_counts=True)[1]
     for idx in order.to(U.device).split(counts.tolist()):  # one group at a time: O(B M^2)
+        checkpoint()
         Ug, Rg = Ub[:, idx], R[:, idx]
         # lstsq, not solve: I - Ub_g^T Ub_g is singular when one group holds all the data
         corr = torch.linalg.lstsq(

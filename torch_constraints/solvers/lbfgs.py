@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .._cancel import checkpoint
 from .problem import BasisLeastSquares, SolveInfo
 
 __all__ = ["LBFGS", "lbfgs"]
@@ -72,6 +73,7 @@ def lbfgs(
             )
 
             def closure(sub=sub, W=W, scale=scale, opt=opt):
+                checkpoint()  # a split batch's worker stops here when interrupted
                 opt.zero_grad()
                 loss = sub.cost(W).sum() * scale
                 loss.backward()

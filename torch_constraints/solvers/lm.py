@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .._cancel import checkpoint
 from .problem import BasisLeastSquares, SolveInfo
 
 __all__ = ["LevenbergMarquardt", "levenberg_marquardt"]
@@ -75,6 +76,7 @@ def levenberg_marquardt(
     bufs = None
     bar = _Bar(progress, max_iter)
     for _ in range(max_iter):
+        checkpoint()  # a split batch's worker stops here when interrupted
         n_live = int(live.sum())
         if n_live == 0:
             break
