@@ -29,6 +29,7 @@ from .learn.rows import RowData, RowFitter, RowModel
 from .learn.selection import RowSelection, merge
 from .learn.splits import selection_points, split_masks
 from .learn.step1 import Step1, normalise
+from .learn.subsets import MAX_SUBSETS, SubsetFit, SubsetRows, n_subsets
 from .models import ConstraintModel, NullSpaceComponent
 from .objectives import eq10
 from .solvers import Solver, make_solver
@@ -58,6 +59,7 @@ class _Stages:
     selection: RowSelection
     refit: JointRefit
     constant: ConstantRows
+    subsets: SubsetRows
 
 
 class Trainer:
@@ -133,8 +135,12 @@ class Trainer:
             chooses its row model against it and it replaces constant rows (or more rows than
             it clearly reads); elsewhere the fit is the paper's. An
             :class:`AmbiguousRankWarning` when the data do not clearly decide the rank (design
-            notes, "Null spaces of any dimension (method='joint')"). With a given ``u_ns``,
-            candidate rows or ``max_rank=0`` the paper's steps run as written.
+            notes, "Null spaces of any dimension (method='joint')"). With candidate rows
+            (Alg. 1): :class:`~torch_constraints.learn.subsets.SubsetRows` — the fewest
+            candidate rows ``T`` whose ``N_T(x) u`` (eq. 3: ``u_ns`` exactly, given the rows) is
+            predictable held out; where that reading is clear it replaces the paper's fit
+            (design notes, "Algorithm 1 by subsets"). With a given ``u_ns`` or ``max_rank=0``
+            the paper's steps run as written.
         refine: ``"none"`` (default: Algorithm 2 as written) or ``"eq10"``: after the rank is
             chosen, every problem whose kept rows are all constant (Alg. 2, ``u_ns`` learnt by
             step 1, rank between 1 and ``Q - 1``) is refitted by minimising eq. (10) jointly
@@ -265,6 +271,7 @@ class Trainer:
             ),
             JointRefit(self.centres, self.seed),
             ConstantRows(self.centres, self.seed),
+            SubsetRows(self.centres, self.seed),
         )
 
     def fit(
@@ -432,8 +439,10 @@ class Trainer:
         Un, scale = normalise(U)
         sub = selection_points(N, self.select_points, self.seed, self.groups, U.device)
         S_max = self._max_rank(Q, Q)
-        # max_rank=0 asks for step 1 alone (eq. 6 as the paper writes it); Alg. 1 has its rows
-        if Phi is not None or S_max == 0:
+        # max_rank=0 asks for step 1 alone (eq. 6 as the paper writes it)
+        if Phi is not None and S_max > 0:
+            return self._fit_subsets(stages, X, U, Phi, features, M_ns, progress)
+        if S_max == 0:
             fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, progress)
             fit.info.method = "joint"
             return fit
@@ -472,6 +481,44 @@ class Trainer:
         cost = NullSpaceResidual(Un)(Uc, slice(None)).square().sum((-1, -2))
         info.ns_cost = torch.where(todo, cost, info.ns_cost)
         info.row_kind = row_kind
+        return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
+
+    def _fit_subsets(self, stages: _Stages, X, U, Phi, features, M_ns: int, progress: bool) -> Fit:
+        """Algorithm 1 under the joint method: the paper's fit (eq. 12 on step 1's ``u_ns``),
+        replaced where the candidate-row subsets read the rank clearly
+        (:class:`~torch_constraints.learn.subsets.SubsetRows`: the fewest rows whose ``N_T u``
+        is predictable held out) by that selection and ``u_ns = N_T u`` regressed on RBFs."""
+        fit = self._fit(stages, X, U, Phi, features, None, M_ns, progress)
+        info = fit.info
+        info.method = "joint"
+        B, N, Q = U.shape
+        R = Phi.shape[-2]
+        S_max = self._max_rank(R, Q)
+        if n_subsets(R, S_max) > MAX_SUBSETS:  # too many rows to read by subsets: the paper's
+            info.closed_form = torch.zeros(B, dtype=torch.bool, device=U.device)
+            return fit
+        Un, scale = normalise(U)
+        sf = stages.subsets.fit(X, Un, Phi, self.groups, S_max)
+        todo = sf.clear
+        info.closed_form = todo
+        if not bool(todo.any()):
+            return fit
+        if info.choice is not None:
+            info.choice = torch.where(todo, torch.zeros_like(info.choice), info.choice)  # constant
+        cns = NullSpaceComponent(sf.basis, sf.W, scale)
+        ns_model = cns if bool(todo.all()) else _where_ns(todo, cns, fit.ns)
+        Uc = sf.basis(X) @ sf.W
+        Uns = torch.where(todo[:, None, None], Uc, fit.U_ns / scale[:, None, None])
+        cmodel = _merge_constant_rows(fit.constraint, sf, todo)
+        row_kind = torch.zeros(B, len(cmodel.weights), dtype=info.row_kind.dtype, device=U.device)
+        row_kind[:, : info.row_kind.shape[1]] = info.row_kind
+        row_kind[todo] = 0
+        info.row_kind = row_kind
+        info.eq10 = torch.where(
+            todo[:, None], _subset_eq10(sf, Phi, Uc, Un, info.eq10.shape[1] - 1), info.eq10
+        )
+        cost = NullSpaceResidual(Un)(Uc, slice(None)).square().sum((-1, -2))
+        info.ns_cost = torch.where(todo, cost, info.ns_cost)
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
 
     def _closed_form_reference(self, stages: _Stages, X, Un, sub, S_max: int) -> tuple[Tensor, Tensor]:
@@ -540,6 +587,20 @@ def _closed_form_eq10(cf: ConstantFit, Uc: Tensor, Un: Tensor, S_max: int) -> Te
         rows = cf.rows[:, :s]
         Nm = (eye - rows.transpose(1, 2) @ rows)[:, None]
         out.append(eq10(Uc, Un - Uc, Nm))
+    return torch.stack(out, 1)
+
+
+def _subset_eq10(sf: SubsetFit, Phi: Tensor, Uc: Tensor, Un: Tensor, S_max: int) -> Tensor:
+    """Eq. (10) ``(B, S_max + 1)`` of the subset reading's ``u_ns`` with the best subset of
+    each size ``0..S_max`` (normalised units)."""
+    eye = torch.eye(Un.shape[-1], dtype=Un.dtype, device=Un.device)
+    out = []
+    for k in range(S_max + 1):
+        if k >= sf.best.shape[1]:
+            out.append(torch.full_like(Un[:, 0, 0], math.nan))
+            continue
+        A = sf.best[:, k, None, :, None].to(Phi.dtype) * Phi  # the subset's rows, others 0
+        out.append(eq10(Uc, Un - Uc, eye - torch.linalg.pinv(A) @ A))
     return torch.stack(out, 1)
 
 
