@@ -177,8 +177,9 @@ fig.tight_layout()
 # %% [markdown]
 # ## Save, load, predict
 #
-# The model file holds everything needed for predictions (an Algorithm 1 model's `features` are
-# code: pass them again to `tc.load(path, features=...)`).
+# The model file holds everything needed for predictions (an Algorithm 1 model's `features`
+# are code, passed again as `tc.load(path, features=...)`, unless they are a
+# `tc.JacobianRows(urdf, link)`, which the file holds).
 
 # %%
 model.save(WORK / "model.pt")

@@ -43,6 +43,26 @@ def test_mismatched_counts(xu):
     assert "3" in str(e.value) and "2" in str(e.value)
 
 
+def test_transposed_inputs_are_named(xu):
+    X, U = xu  # (40, 2) each
+    with pytest.raises(ValueError, match=r"X of shape \(2, 40\) looks transposed .* pass X\.T"):
+        tc.learn_constraints(X.T, U)
+    with pytest.raises(ValueError, match=r"U of shape \(2, 40\) looks transposed .* pass U\.T"):
+        tc.learn_constraints(X, U.T)
+    with pytest.raises(ValueError, match=r"one row per point is expected .* pass X\.T, U\.T"):
+        tc.learn_constraints(X.T, U.T)
+
+
+def test_misspelled_keyword_names_the_nearest(xu):
+    X, U = xu
+    with pytest.raises(TypeError, match="'ns_bases': did you mean 'ns_basis'"):
+        tc.learn_constraints(X, U, ns_bases=16)
+    with pytest.raises(TypeError, match="'select_itr': did you mean 'select_iter'"):
+        tc.learn_constraints(X, U, select_itr=3)  # a Trainer option
+    with pytest.raises(TypeError, match="unexpected keyword argument 'zzz'"):
+        tc.learn_constraints(X, U, zzz=1)
+
+
 def test_other_bad_keywords(xu):
     X, U = xu
     with pytest.raises(ValueError, match="dtype"):

@@ -166,10 +166,16 @@ def test_fit_jacobian_features_and_evaluate(data, tmp_path, capsys):
         a = {k: f[k] for k in f.files if k != "groups"}
     want = tc.evaluate(m, a.pop("X"), a.pop("U"), **a)
     assert json.loads(out)["metrics"]["NPPE"] == pytest.approx(float(want["NPPE"]), rel=1e-12)
-    # without its sidecar an Algorithm 1 model cannot be evaluated
+    # the model file holds its JacobianRows: without the sidecar, the same evaluation, and
+    # tc.load rebuilds the features by itself
     (tmp_path / "arm.pt.json").unlink()
-    rc, _, err = call(capsys, "evaluate", model, data / "arm.npz")
-    assert_error(rc, err, "Algorithm 1", "arm.pt.json")
+    rc, out2, err = call(capsys, "evaluate", model, data / "arm.npz", "--json")
+    assert rc == 0, err
+    assert json.loads(out2)["metrics"] == json.loads(out)["metrics"]
+    alone = tc.load(model)
+    Xa = torch.as_tensor(np.load(data / "arm.npz")["X"])
+    assert alone.features.row_names == spec["row_names"]
+    assert torch.equal(alone.projection(Xa), m.projection(Xa))
 
 
 def test_jacobian_features_are_the_planar_task_rows():
@@ -381,7 +387,7 @@ def test_killed_fit_leaves_a_model_and_its_own_sidecar(data, tmp_path, capsys):
         except cli.CLIError as e:
             assert "belongs to another fit" in str(e) or "sidecar" in str(e), e
             return
-        assert spec["urdf"] == urdf_of[load_checked(target, features=lambda X: X)[1]]
+        assert urdf_of[load_checked(target, features=lambda X: X)[1]] in spec["source"]
 
     kill_during(loop, check)
 
@@ -406,3 +412,48 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def test_progress_bars_stay_out_of_logs(data, tmp_path):
+    """Without ``-q`` but with the output going to a pipe (a log), no progress bar is drawn:
+    no carriage returns, the same lines as with ``-q``."""
+    opts = ["--ns-basis", "9", "--constraint-basis", "4"]
+    loud = run_cli("fit", data / "toy.csv", "-o", tmp_path / "a.pt", *opts)
+    quiet = run_cli("fit", data / "toy.csv", "-o", tmp_path / "b.pt", *opts, "-q")
+    assert loud.returncode == 0 and quiet.returncode == 0, loud.stderr + quiet.stderr
+    assert "\r" not in loud.stderr + loud.stdout and loud.stderr == quiet.stderr == ""
+
+
+def test_fit_and_evaluate_print_eq10_in_one_unit(data, tmp_path, capsys):
+    """For the same model and data, ``fit`` (at the chosen rank) and ``evaluate`` report the
+    same eq. (10) number (they differed by the number of points and u's mean)."""
+    m = tmp_path / "m.pt"
+    rc, out, err = call(capsys, "fit", data / "toy.csv", "-o", m, *TOY_OPTS)
+    assert rc == 0, err
+    rank = int(re.search(r"^rank (\d+) ", out, re.M).group(1))
+    line = next(x for x in out.splitlines() if x.startswith("eq. (10)"))
+    assert "per point, in units of mean ||u||^2" in line
+    printed = dict(kv.split(": ") for kv in line.split("rank): ")[1].split("  "))
+    rc, out, err = call(capsys, "evaluate", m, data / "toy.npz", "--json")
+    assert rc == 0, err
+    assert float(printed[str(rank)]) == pytest.approx(json.loads(out)["eq10"], rel=1e-3)
+    rc, out, _ = call(capsys, "evaluate", m, data / "toy.npz")
+    assert "per point, in units of mean ||u||^2" in out
+
+
+def test_inspect_names_the_rows(data, tmp_path, capsys):
+    """``inspect`` of an Algorithm 1 model names the candidate rows its selection picks (the arm
+    data's task is (x, z): rows v_x, v_z), without the sidecar."""
+    m = tmp_path / "arm.pt"
+    args = ["--features", "jacobian", "--urdf", DEFAULT_URDF, "--link", "end_effector", "-q"]
+    rc, _, err = call(
+        capsys, "fit", data / "arm.npz", "-o", m, *args, "--ns-basis", "8", "--constraint-basis", "4"
+    )
+    assert rc == 0, err
+    (tmp_path / "arm.pt.json").unlink()
+    rc, out, err = call(capsys, "inspect", m, "--at", "0.3,1.2,0.1")
+    assert rc == 0, err
+    assert "rank 2 (Algorithm 1)" in out and "rows ≈ (end_effector:v_x, end_effector:v_z)" in out
+    assert "rows at x = (0.3, 1.2, 0.1)" in out
+    rc, _, err = call(capsys, "inspect", m, "--at", "1,2")
+    assert_error(rc, err, "--at has 2 values; the model takes P=3")

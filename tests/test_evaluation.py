@@ -20,12 +20,19 @@ def test_evaluate_matches_hand_computed_metrics_and_logs_them(limit_cycle_data, 
     assert float(out["NNCE"]) == pytest.approx(
         float(tc.nnce(test.u_ns, model.null_space_component(test.X), test.U)), rel=1e-12
     )
+    # eq. (10) per point in units of mean ||u||^2, by hand: ||(I - N)u_ns||^2 + ||N u_ts||^2
+    u = model.null_space_component(test.X)
+    r = test.U - u
+    e8 = (u - (Nl @ u[..., None]).squeeze(-1)).square().sum()
+    e9 = (Nl @ r[..., None]).squeeze(-1).square().sum()
+    by_hand = (e8 + e9) / test.U.square().sum()
+    assert float(out["eq10"]) == pytest.approx(float(by_hand), rel=1e-10)
     ea = events(model.run_dir)
-    for k in ("NPPE", "NPOE", "NNCE"):
+    for k in ("NPPE", "NPOE", "NNCE", "eq10"):
         assert ea.Scalars(f"eval/{k}")[0].value == pytest.approx(float(out[k]), rel=1e-6)
     assert "figures/field_vs_truth" in ea.Tags()["images"]
     # only what the truth allows; bad truth is refused by name
-    assert set(tc.evaluate(model, test.X, test.U)) == {"rank"}
+    assert set(tc.evaluate(model, test.X, test.U)) == {"rank", "eq10"}  # eq10 needs no truth
     with pytest.raises(ValueError, match="both N and pi"):
         tc.evaluate(model, test.X, test.U, N=test.N)
     with pytest.raises(ValueError, match="u_ns must have shape"):

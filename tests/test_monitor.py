@@ -42,9 +42,12 @@ def test_logged_tags_and_eq10_match_the_trainer(limit_cycle_data, tmp_path):
     row_tags = [t for t in scalars if t.startswith("rows/") and t.endswith("/restart0")]
     assert any("/row0/" in t for t in row_tags)
     assert any("refine_eq10" in t for t in row_tags)  # the last kept row's eq. (10) refit
-    # eq. (10) at every candidate rank equals the Trainer's own (stored as float32)
+    # eq. (10) at every candidate rank equals the Trainer's own per point (stored as float32),
+    # the unit evaluate() reports: on the training data the same number for the chosen rank
     logged = {e.step: e.value for e in ea.Scalars("rank/eq10")}
-    eq10 = model.eq10
+    eq10 = model.eq10 / train.X.shape[0]
+    e = float(tc.evaluate(model, train.X, train.U)["eq10"])
+    assert e == pytest.approx(float(eq10[model.rank]), rel=1e-9)
     assert sorted(logged) == [s for s in range(len(eq10)) if math.isfinite(float(eq10[s]))]
     for s, v in logged.items():
         assert v == pytest.approx(float(eq10[s]), rel=1e-6)
@@ -78,7 +81,7 @@ def test_batched_runs_log_each_problem(tmp_path):
     for b in range(2):
         assert ea.Scalars(f"problem{b}/rank/chosen")[0].value == int(models.ranks[b])
         logged = [e.value for e in ea.Scalars(f"problem{b}/rank/eq10")]
-        finite = [float(v) for v in models.eq10[b] if math.isfinite(float(v))]
+        finite = [float(v) / d.X.shape[1] for v in models.eq10[b] if math.isfinite(float(v))]
         assert logged == pytest.approx(finite, rel=1e-6)
 
 

@@ -5,11 +5,12 @@ Implements Lin, Ray & Howard, "Learning Task Constraints in Operational Space Fo
 (eq. 6), the constraint matrix ``A(x)`` row by row (Alg. 1/2) and its rank (eq. 10).
 """
 
-from . import io, metrics, objectives
+from . import features, io, metrics, objectives
 from .api import learn_constraints
 from .basis import RBFBasis
 from .ensemble import ConstraintEnsemble, learn_ensemble, load_ensemble
 from .evaluation import evaluate
+from .features import JacobianRows
 from .fileformat import FORMAT_VERSION, load
 from .io import read_recording
 from .metrics import ncpe, nnce, npoe, nppe, nupe
@@ -20,6 +21,7 @@ from .trainer import AmbiguousRankWarning, Trainer, TrainInfo
 __all__ = [
     "ConstraintEnsemble",
     "FORMAT_VERSION",
+    "JacobianRows",
     "LearnedConstraints",
     "RBFBasis",
     "AmbiguousRankWarning",
@@ -27,6 +29,7 @@ __all__ = [
     "TrainInfo",
     "angles_to_unit",
     "evaluate",
+    "features",
     "io",
     "read_recording",
     "learn_constraints",

@@ -115,6 +115,7 @@ def learn_constraints(
         >>> model.rank
         1
     """
+    _check_keywords(trainer_options)
     if dtype not in (torch.float32, torch.float64):
         raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
     X = as_tensor("X", X, dtype, device)
@@ -131,7 +132,14 @@ def learn_constraints(
     if U.shape[0] != X.shape[0]:
         raise ValueError(f"U has {U.shape[0]} problems but X has {X.shape[0]}")
     if U.shape[1] != X.shape[1]:
-        raise ValueError(f"U has {U.shape[1]} rows but X has {X.shape[1]}")
+        hint = _transposed_hint(X, U)
+        raise ValueError(f"U has {U.shape[1]} rows but X has {X.shape[1]}{hint}")
+    if X.shape[1] < X.shape[2] and U.shape[1] < U.shape[2]:
+        # fewer points than state and action columns: one row per point is meant
+        raise ValueError(
+            f"X and U have {X.shape[1]} row(s) of {X.shape[2]} and {U.shape[2]} columns: one row "
+            "per point is expected (N, P) and (N, Q); if the points are the columns, pass X.T, U.T"
+        )
     B, N, P = X.shape
     Q = U.shape[-1]
     if B == 0 or N == 0 or P == 0 or Q == 0:
@@ -219,6 +227,7 @@ def learn_constraints(
         "dtype": str(dtype).replace("torch.", ""),
         "state_dim": P,
         "action_dim": Q,
+        "points": int(X.shape[1]),  # training points per problem: eq. (10) per point
     }
     model = LearnedConstraints(fit.ns, fit.constraint, batched, config, info.eq10, info.ns_cost, features)
     model.train_info = info
@@ -240,3 +249,30 @@ def learn_constraints(
             writer.close()
         model.run_dir = run_dir
     return model
+
+
+def _check_keywords(options: dict) -> None:
+    """Keywords that neither :func:`learn_constraints` nor the :class:`Trainer` takes: a
+    ``TypeError`` naming the nearest valid one (e.g. ``ns_bases`` -> ``ns_basis``)."""
+    import difflib
+    import inspect
+
+    valid = set(inspect.signature(Trainer.__init__).parameters) - {"self"}
+    unknown = [k for k in options if k not in valid]
+    if not unknown:
+        return
+    names = valid | set(inspect.signature(learn_constraints).parameters) - {"trainer_options"}
+    k = unknown[0]
+    near = difflib.get_close_matches(k, sorted(names), n=1)
+    hint = f": did you mean {near[0]!r}?" if near else " (see help(tc.learn_constraints) and tc.Trainer)"
+    raise TypeError(f"learn_constraints() got an unexpected keyword argument {k!r}{hint}")
+
+
+def _transposed_hint(X: torch.Tensor, U: torch.Tensor) -> str:
+    """``"; X looks transposed …"`` when swapping X's (or U's) last two axes makes the point
+    counts agree, else ``""``."""
+    for name, A, B in (("U", U, X), ("X", X, U)):  # the wide one (fewer rows than columns) first
+        if A.shape[1] < A.shape[2] and A.shape[2] == B.shape[1]:
+            shape = tuple(A.shape[1:])
+            return f" — {name} of shape {shape} looks transposed (one row per point): pass {name}.T"
+    return ""

@@ -8,6 +8,7 @@ Subcommands:
   ``--link`` of ``--urdf`` at ``q = x``). Writes ``MODEL`` and the sidecar ``MODEL.json``.
 * ``evaluate MODEL DATA``: rank, eq. (10) on ``DATA`` and, where ``DATA`` holds ground truth,
   NPPE (eq. 14), NPOE (eq. 15), NNCE (eq. 16).
+* ``inspect MODEL``: rank, options, eq. (10) per rank and the learnt rows at a state.
 
 Bad input (files, columns, values, options) exits with status 2 and one line on stderr,
 ``torch-constraints: error: <reason>`` (set ``TORCH_CONSTRAINTS_DEBUG=1`` for the traceback).
@@ -28,10 +29,10 @@ from ._files import atomic_write
 from .choices import CENTRES, METHODS, REFINES
 
 PROG = "torch-constraints"
-#: Rows of a link's geometric Jacobian (:meth:`KinematicChain.jacobian`).
-JACOBIAN_ROWS = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
 METRICS = (("NPPE", "eq. 14", ("N", "pi")), ("NPOE", "eq. 15", ("u_ns",)), ("NNCE", "eq. 16", ("u_ns",)))
 SIDECAR_FORMAT = "torch_constraints.cli.model"
+#: how fit and evaluate name eq. (10)'s one unit (evaluation.eq10_per_point)
+EQ10_UNIT = "per point, in units of mean ||u||^2"
 
 
 class CLIError(Exception):
@@ -131,47 +132,20 @@ def _g(v: float) -> str:
 
 # ------------------------------------------------------------------------------ features
 def jacobian_features(urdf, links: list[str], joints: list[str] | None = None, rows=None, device=None):
-    """Candidate rows ``Phi(x)`` of ``A = Lam Phi`` (Algorithm 1): rows of the geometric Jacobian of
-    ``links`` (``[v; w]`` in the root frame, 6 per link, links stacked) at ``q = x``.
-
-    ``rows=None`` keeps the rows that are not identically zero — judged at 8 random
-    configurations (seed 0) within the joint limits (``[-pi, pi]`` where unbounded), e.g.
-    ``v_x, v_z, w_y`` of a planar x-z arm. Returns ``(features, spec)``, ``spec`` the JSON-able
-    description that rebuilds the same features (stored in the model's sidecar).
-    """
-    import torch
-
-    from .kinematics import KinematicChain
+    """``(features, spec)``: a :class:`~torch_constraints.features.JacobianRows` of ``links`` at
+    ``q = x`` and the sidecar's description of it (the URDF's path, links, joints, rows)."""
+    from .features import JacobianRows
 
     urdf = Path(urdf).resolve()
-    with _user_errors():
-        chain = KinematicChain(urdf, links, joints=joints, dtype=torch.float64, device=device)
-    n_rows = 6 * len(links)
-    if rows is None:
-        lim = chain.limits.cpu()
-        lo = torch.where(torch.isfinite(lim[:, 0]), lim[:, 0], torch.full_like(lim[:, 0], -math.pi))
-        hi = torch.where(torch.isfinite(lim[:, 1]), lim[:, 1], torch.full_like(lim[:, 1], math.pi))
-        gen = torch.Generator().manual_seed(0)
-        q = lo + (hi - lo) * torch.rand(8, chain.n_joints, generator=gen, dtype=torch.float64)
-        size = chain.jacobian(q).abs().amax(dim=(0, 2)).cpu()  # (6L,)
-        rows = [i for i in range(n_rows) if size[i] > 1e-12 * max(1.0, float(size.max()))]
-        if not rows:
-            raise CLIError(f"--link {','.join(links)}: the Jacobian is zero (a link that does not move?)")
-    rows = [int(r) for r in rows]
-    if not rows or min(rows) < 0 or max(rows) >= n_rows:
-        raise CLIError(f"Jacobian rows {rows} out of range for {n_rows} rows")
-    idx = torch.tensor(rows, device=chain.device)
-
-    def features(X):
-        return chain.jacobian(X)[:, idx]
-
+    with _user_errors(f"--urdf {urdf}"):
+        features = JacobianRows(urdf, links, joints=joints, rows=rows, device=device)
     spec = {
         "kind": "jacobian",
         "urdf": os.fspath(urdf),
-        "links": list(links),
-        "joints": chain.joint_names,
-        "rows": rows,
-        "row_names": [f"{links[r // 6]}:{JACOBIAN_ROWS[r % 6]}" for r in rows],
+        "links": features.links,
+        "joints": features.joints,
+        "rows": features.rows,
+        "row_names": features.row_names,
     }
     return features, spec
 
@@ -263,10 +237,10 @@ def cmd_fit(args) -> int:
         f"rank {model.rank} (Algorithm {model.algorithm}; ns_basis={cfg['ns_basis']}, "
         f"constraint_basis={cfg['constraint_basis']}) in {seconds:.2f} s"
     )
-    curve = [f"{s}: {_g(v)}" for s, v in enumerate(model.eq10.tolist()) if math.isfinite(v)]
+    curve = [f"{s}: {_g(v / Np)}" for s, v in enumerate(model.eq10.tolist()) if math.isfinite(v)]
     print(
-        "eq. (10) on the training data after 0, 1, ... rows (sum over points, in units of "
-        f"mean ||u||^2; the last is full rank): {'  '.join(curve)}"
+        f"eq. (10) on the training data after 0, 1, ... rows ({EQ10_UNIT}; the last is full "
+        f"rank): {'  '.join(curve)}"
     )
     print(f"saved {out} (and {_sidecar(out).name})")
     if model.run_dir is not None:
@@ -274,8 +248,27 @@ def cmd_fit(args) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------ inspect
+def cmd_inspect(args) -> int:
+    """The model in words (:meth:`LearnedConstraints.summary`)."""
+    model, _ = _load_model(Path(args.model), None, args.urdf)
+    if model.batched:
+        raise CLIError(f"{args.model} is a batched model (B={model.batch_size}); inspect takes one problem")
+    x = None
+    if args.at is not None:
+        try:
+            x = [float(v) for v in args.at.split(",")]
+        except ValueError:
+            raise CLIError(f"--at {args.at}: give the state as numbers separated by commas") from None
+        if len(x) != model.config["state_dim"]:
+            raise CLIError(f"--at has {len(x)} values; the model takes P={model.config['state_dim']}")
+    print(model.summary(x))
+    return 0
+
+
 # ------------------------------------------------------------------------------ evaluate
 def _load_model(path: Path, device, urdf_override: str | None):
+    from .features import JacobianRows
     from .fileformat import load_checked
 
     side = _sidecar(path)
@@ -287,16 +280,14 @@ def _load_model(path: Path, device, urdf_override: str | None):
                 spec, digest = meta["features"], meta.get("model_sha256")  # version 1: no digest
         except (ValueError, KeyError, TypeError, AttributeError) as e:
             raise CLIError(f"{side}: not a readable model sidecar ({type(e).__name__}: {e})") from None
-    features = None
-    if spec is not None:
-        if spec.get("kind") != "jacobian":
-            raise CLIError(f"{side}: unknown features {spec.get('kind')!r}")
-        urdf = urdf_override or spec["urdf"]
-        if not Path(urdf).is_file():
-            raise CLIError(f"{side} names the URDF {urdf}, which is missing: pass --urdf FILE")
-        features, _ = jacobian_features(urdf, spec["links"], spec["joints"], spec["rows"], device=device)
-    try:
-        model, _ = load_checked(path, device, features, digest)
+    try:  # Alg. 2, or Alg. 1 with its JacobianRows stored in the model file
+        model, _ = load_checked(path, device, None, digest)
+        if isinstance(model.features, JacobianRows):
+            if urdf_override:
+                with _user_errors(f"--urdf {urdf_override}"):
+                    feats = JacobianRows.from_spec(model.features.spec(), device, urdf_override)
+                model, _ = load_checked(path, device, feats, digest)
+            return model, model.features.spec()
         return model, spec
     except ValueError as e:
         if "not the model file that was saved" in str(e):
@@ -304,24 +295,33 @@ def _load_model(path: Path, device, urdf_override: str | None):
                 f"{side.name} belongs to another fit than {path} (an interrupted or mixed-up "
                 f"write): fit again, or delete {side.name} if {path} needs no --features"
             ) from None
-        if features is None and "Alg. 1" in str(e):
-            raise CLIError(
-                f"{path} was learnt with --features (Algorithm 1); its features are described in "
-                f"{side.name}, which is missing"
-            ) from None
-        raise CLIError(str(e)) from None
+        if "pass its features=" not in str(e):
+            raise CLIError(str(e)) from None
     except FileNotFoundError as e:
+        raise CLIError(str(e)) from None
+    # an Algorithm 1 model of an earlier version: its features are described in the sidecar
+    if spec is None:
+        raise CLIError(
+            f"{path} was learnt with --features (Algorithm 1); its features are described in "
+            f"{side.name}, which is missing"
+        )
+    if spec.get("kind") != "jacobian":
+        raise CLIError(f"{side}: unknown features {spec.get('kind')!r}")
+    urdf = urdf_override or spec["urdf"]
+    if not Path(urdf).is_file():
+        raise CLIError(f"{side} names the URDF {urdf}, which is missing: pass --urdf FILE")
+    features, _ = jacobian_features(urdf, spec["links"], spec["joints"], spec["rows"], device=device)
+    try:
+        return load_checked(path, device, features, digest)[0], spec
+    except ValueError as e:
         raise CLIError(str(e)) from None
 
 
 def cmd_evaluate(args) -> int:
     """Rank, eq. (10) and, with ground truth in DATA, NPPE/NPOE/NNCE (eq. 14-16)."""
-    import torch
 
     from . import io
     from .evaluation import evaluate
-    from .metrics import total_variance
-    from .objectives import eq10
 
     device = _device(args.device)
     model, spec = _load_model(Path(args.model), device, args.urdf)
@@ -341,12 +341,7 @@ def cmd_evaluate(args) -> int:
             truth.pop(k, None)
     with _user_errors():
         res = evaluate(model, rec.X, rec.U, **truth)
-        X = torch.as_tensor(rec.X, dtype=model.dtype, device=model.device)
-        U = torch.as_tensor(rec.U, dtype=model.dtype, device=model.device)
-        e10 = None
-        if model.null_space_model is not None:  # a truth-free score: eq. (10) with the model's own u~_ns
-            u_ns = model.null_space_component(X)
-            e10 = eq10(u_ns, U - u_ns, model.projection(X)) / (X.shape[0] * total_variance(U))
+    e10 = res.get("eq10")  # truth-free: eq. (10) with the model's own u~_ns
     metrics = {k: float(res[k]) for k, _, _ in METRICS if k in res}
     for k in ("NUPE", "NCPE"):  # a model with a learnt policy (fit --policy), truth N and pi
         if k in res:
@@ -371,7 +366,7 @@ def cmd_evaluate(args) -> int:
     print(f"model {args.model}: rank {out['rank']} ({alg}), P={P}, Q={Q}")
     print(f"data {args.data}: {out['points']} points")
     if e10 is not None:
-        print(f"  eq. (10) with the model's u~_ns (mean over points / sigma_u^2): {_g(out['eq10'])}")
+        print(f"  eq. (10) with the model's u~_ns ({EQ10_UNIT}): {_g(out['eq10'])}")
     for k, eq, *_ in (*METRICS, ("NUPE", "policy"), ("NCPE", "policy")):
         if k in metrics:
             print(f"  {k} ({eq}): {_g(metrics[k])}")
@@ -477,6 +472,23 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--urdf", metavar="FILE", help="URDF to use instead of the one named in MODEL.json")
     e.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
     e.set_defaults(func=cmd_evaluate)
+
+    i = sub.add_parser(
+        "inspect",
+        help="describe a model",
+        description="Print the model's rank, options, eq. (10) per rank and its learnt rows at one "
+        "state (Algorithm 1: the dominant candidate row of each row, e.g. rows ≈ (v_x, v_z)).",
+        formatter_class=fmt,
+    )
+    i.add_argument("model", metavar="MODEL", help="a model written by 'fit' (or LearnedConstraints.save)")
+    i.add_argument(
+        "--at",
+        metavar="X0,X1,...",
+        default=None,
+        help="the state for the rows (default: the mean RBF centre)",
+    )
+    i.add_argument("--urdf", metavar="FILE", help="URDF to use instead of the one the model holds")
+    i.set_defaults(func=cmd_inspect)
 
     return p
 

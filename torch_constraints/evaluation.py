@@ -7,15 +7,25 @@ import os
 from typing import Any
 
 import torch
+from torch import Tensor
 
 from .checks import as_tensor
 from .metrics import ncpe, nnce, npoe, nppe, nupe
 from .model import LearnedConstraints
+from .objectives import eq10
 
 __all__ = ["evaluate"]
 
 
 @torch.no_grad()
+def eq10_per_point(U_ns: Tensor, U: Tensor, Nm: Tensor) -> Tensor:
+    """Eq. (10) of ``u~_ns`` and ``N~`` on ``U (B, N, Q)``, per point and in units of the mean
+    ``||u||^2``: ``sum_n (...) / (N mean_n ||u_n||^2)`` ``(B,)``. The library's one unit for
+    eq. (10): ``fit`` and ``evaluate`` (CLI), :func:`evaluate` (``"eq10"``), tensorboard
+    (``rank/eq10``, ``hparam/eq10``) and ``LearnedConstraints.eq10 / N`` on the training data."""
+    return eq10(U_ns, U - U_ns, Nm) / U.square().sum(-1).sum(-1)
+
+
 def evaluate(
     model: LearnedConstraints,
     X: Any,
@@ -34,6 +44,7 @@ def evaluate(
     ``NPOE`` (eq. 15) the true ``u_ns`` (``u_ts`` defaults to ``U - u_ns``); ``NNCE`` (eq. 16)
     the true ``u_ns`` and a model with a step-1 estimate; ``NUPE``/``NCPE`` (see
     :mod:`torch_constraints.metrics`) ``N`` and ``pi`` and a model with a learnt policy.
+    ``eq10`` (a model with a step-1 estimate): :func:`eq10_per_point`, no truth needed.
     Shapes follow the model (batched or not); values are tensors (per problem when batched).
 
     ``log_dir``: a folder, or ``True`` for the run the model was trained in (``model.run_dir``):
@@ -74,10 +85,14 @@ def evaluate(
         pi_l = model.policy_model(Xt)
         out["NUPE"] = sq(nupe(pit, pi_l))
         out["NCPE"] = sq(ncpe(Nt, pit, pi_l))
+    if model.null_space_model is not None:  # truth-free: eq. (10) with the model's own u~_ns
+        with torch.no_grad():
+            out["eq10"] = sq(eq10_per_point(model.null_space_model(Xt), Ut, N_learnt))
     if unst is not None:
         out["NPOE"] = sq(npoe(N_learnt, unst, Ut - unst if utst is None else utst, Ut))
         if model.null_space_model is not None:
             out["NNCE"] = sq(nnce(unst, model.null_space_model(Xt), Ut))
+    out = {k: v.detach() for k, v in out.items()}  # values, not graphs (the models are nn.Modules)
     if log_dir:
         target = model.run_dir if log_dir is True else os.fspath(log_dir)
         if target is None:

@@ -22,6 +22,7 @@ from torch import Tensor
 from ._files import atomic_write
 from .basis import RBFBasis
 from .checks import wrap_features
+from .features import JacobianRows
 from .model import LearnedConstraints
 from .models import ConstraintModel, NullSpaceComponent
 from .policy import MLPPolicy, RBFPolicy
@@ -36,7 +37,7 @@ _FORMAT_NAME = "torch_constraints.LearnedConstraints"
 
 def state(model: LearnedConstraints) -> dict:
     """Everything needed to rebuild ``model``, as tensors and JSON-able values."""
-    ns_model, cm = model.null_space_model, model.constraint_model
+    ns_model, cm, feats = model.null_space_model, model.constraint_model, model.features
     ns = None
     if ns_model is not None:
         ns = {
@@ -52,6 +53,8 @@ def state(model: LearnedConstraints) -> dict:
         "config": json.dumps(model.config),
         "batched": model.batched,
         "has_features": model.algorithm == 1,
+        # a JacobianRows is data (URDF text, links, rows): stored, and rebuilt by load()
+        "features_spec": json.dumps(feats.spec()) if isinstance(feats, JacobianRows) else None,
         "ns": ns,
         "cm": {
             "centres": cm.basis.centres,
@@ -70,7 +73,8 @@ def state(model: LearnedConstraints) -> dict:
 def save(model: LearnedConstraints, path: str | os.PathLike) -> str:
     """Write ``model`` to ``path`` atomically (:func:`torch_constraints._files.atomic_write`: a
     temporary file, then a rename; an interrupted save leaves the earlier file intact), with a
-    SHA-256 of the contents, which is returned. Features (Alg. 1) are code and are not stored:
+    SHA-256 of the contents, which is returned. Features (Alg. 1) are code and are not stored
+    (a :class:`~torch_constraints.features.JacobianRows` is, as its description):
     pass them again to :func:`load`."""
     st = _to_cpu(state(model))
     st["sha256"] = _digest(st)
@@ -122,7 +126,9 @@ def load(path: str | os.PathLike, map_location=None, features: Callable | None =
     corrupted (SHA-256 of the contents, written by :meth:`LearnedConstraints.save`), foreign or
     inconsistent file (shapes of the parts, the configuration's dimensions, widths) raises
     ``ValueError`` naming the file; a loaded model has predicted at its own centres. Models
-    learnt with ``features`` (Alg. 1) need the same ``features`` callable again.
+    learnt with ``features`` (Alg. 1) need the same ``features`` callable again, unless it was
+    a :class:`~torch_constraints.features.JacobianRows`: the file holds its description (URDF
+    text, links, joints, rows) and load rebuilds it.
     """
     return load_checked(path, map_location, features)[0]
 
@@ -164,7 +170,7 @@ def load_checked(
     if sha256 is not None and digest != sha256:
         raise ValueError(f"{path} is not the model file that was saved with it (another SHA-256)")
     try:
-        model = _from_state(state, features)
+        model = _from_state(state, features, map_location)
         _smoke_test(model)
         return model, digest
     except ValueError as e:
@@ -285,11 +291,14 @@ def _check_shapes(state: dict) -> None:
             raise ValueError(f"its config says {key}={config[key]!r}, its tensors {want}")
 
 
-def _from_state(state: dict, features: Callable | None) -> LearnedConstraints:
+def _from_state(state: dict, features: Callable | None, map_location=None) -> LearnedConstraints:
     """The model of a checked file state (any error is turned into ``ValueError`` by :func:`load`)."""
     config = json.loads(state["config"])
     batched = bool(state["batched"])
     c = state["cm"]
+    spec = state.get("features_spec")
+    if state["has_features"] and features is None and spec is not None:
+        features = JacobianRows.from_spec(json.loads(spec), device=map_location)
     if state["has_features"] and features is None:
         raise ValueError("it holds an Alg. 1 model: pass its features= to load()")
     feats = wrap_features(features, batched) if state["has_features"] else None

@@ -39,7 +39,10 @@ class LearnedConstraints:
         rank: the learnt rank ``S`` (one problem).
         ranks: ``(B,)`` ranks.
         eq10: eq. (10) on the training data after ``0, 1, ...`` rows, ``(S_max + 1,)`` or
-            ``(B, S_max + 1)`` (normalised units; ``nan`` past the last row tried).
+            ``(B, S_max + 1)``, summed over the training points in units of their mean
+            ``||u||^2`` (``nan`` past the last row tried); divided by the number of points it is
+            :func:`~torch_constraints.evaluation.eq10_per_point`, the unit that ``evaluate``,
+            the command line and tensorboard report.
         run_dir: the tensorboard run folder of training (``log_dir=``), else ``None``.
         train_info: what training did (a :class:`~torch_constraints.learn.record.TrainInfo`:
             row model and ridge per problem, ...), set by
@@ -256,6 +259,14 @@ class LearnedConstraints:
         from .fileformat import state
 
         return state(self)
+
+    def summary(self, x: Any = None) -> str:
+        """Rank, options, eq. (10) per rank, what training chose and the learnt rows at the
+        state ``x`` (Alg. 1: the dominant candidate row of each selection row), as text
+        (:func:`torch_constraints.summary.summary`; ``torch-constraints inspect`` prints it)."""
+        from .summary import summary
+
+        return summary(self, x)
 
     def save(self, path: str | os.PathLike) -> str:
         """Write the model to ``path`` atomically and return the file's SHA-256

@@ -8,7 +8,8 @@ batched call, the first :data:`LOG_PROBLEMS` problems get a ``problem{b}/`` pref
 * ``rows/{model}/row{s}/{constant|rbf}/restart{c}`` — the row's objective (eq. 8, or eq. 12
   with features) per iteration and start, ``model`` the row model grown (constant, mixed,
   rbf); ``.../refine_eq10/...`` the refit of the last kept row by eq. (10);
-* ``rank/eq10`` — eq. (10) (normalised units) after ``s`` rows at step ``s``;
+* ``rank/eq10`` — eq. (10) after ``s`` rows at step ``s``, per point in units of mean ``||u||^2``
+  (:func:`~torch_constraints.evaluation.eq10_per_point`, as ``fit`` and ``evaluate`` print it);
   ``rank/chosen`` the kept rank and ``rank/eq10_chosen`` eq. (10) there;
 * ``refine/refitted`` — 1 where ``refine="eq10"`` refitted the problem, else 0 (only with
   ``refine="eq10"``; ``mean/refine/refitted`` the share over a batch);
@@ -70,10 +71,11 @@ def log_training(writer, info, model, X: torch.Tensor, U: torch.Tensor) -> None:
             for c in range(hist.shape[2]):
                 _scalars(writer, f"{pre}{tag}/restart{c}", hist[:, b, c])
     ranks = model.ranks
+    per_point = info.eq10 / X.shape[-2]  # eq10_per_point's unit, as fit and evaluate print
     for b, pre in enumerate(prefixes):
-        _scalars(writer, f"{pre}rank/eq10", info.eq10[b])
+        _scalars(writer, f"{pre}rank/eq10", per_point[b])
         writer.add_scalar(f"{pre}rank/chosen", int(ranks[b]), 0)
-        writer.add_scalar(f"{pre}rank/eq10_chosen", float(info.eq10[b, ranks[b]]), 0)
+        writer.add_scalar(f"{pre}rank/eq10_chosen", float(per_point[b, ranks[b]]), 0)
     if B > 1:
         writer.add_scalar("mean/rank/chosen", float(ranks.double().mean()), 0)
     if info.refined is not None:
@@ -81,7 +83,7 @@ def log_training(writer, info, model, X: torch.Tensor, U: torch.Tensor) -> None:
             writer.add_scalar(f"{pre}refine/refitted", int(info.refined[b]), 0)
         if B > 1:
             writer.add_scalar("mean/refine/refitted", float(info.refined.double().mean()), 0)
-    chosen = info.eq10.gather(1, ranks[:, None].to(info.eq10.device))[:, 0]
+    chosen = per_point.gather(1, ranks[:, None].to(per_point.device))[:, 0]
     hp = {k: v if isinstance(v, (int, float, str, bool)) else str(v) for k, v in model.config.items()}
     hp["algorithm"] = model.algorithm
     hp["batch"] = B

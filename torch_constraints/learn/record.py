@@ -14,6 +14,8 @@ from dataclasses import dataclass, field, replace
 import torch
 from torch import Tensor
 
+from .._progress import bar
+
 __all__ = ["Recorder", "TrainInfo"]
 
 
@@ -31,7 +33,8 @@ class TrainInfo:
     ``"paper"``). The joint method also records ``predictability (B, Q)``, the predictability
     spectrum of the constant closed form (:func:`~torch_constraints.learn.constant.predictability_spectrum`;
     ``None`` with candidate rows), ``closed_form (B,)``: the closed form made the fit (it
-    explains the data and replaced the paper's rows), and ``ambiguous (B,)``: of those, the
+    explains the data and replaced the paper's rows; with candidate rows: the subset reading
+    of :class:`~torch_constraints.learn.subsets.SubsetRows` did), and ``ambiguous (B,)``: of those, the
     data do not clearly decide the rank (a warning names these problems)."""
 
     eq10: Tensor
@@ -82,9 +85,7 @@ class Recorder:
         """``range(n)``, shown as a bar with ``progress``."""
         if not self.progress:
             return range(n)
-        from tqdm.auto import tqdm
-
-        return tqdm(range(n), desc=desc, leave=False)
+        return bar(range(n), desc=desc)
 
     def solve(self, tag: str, history: list[Tensor], B: int, C: int, problems: Tensor | None) -> None:
         """Record a row solve's cost history (``C`` starts of ``B`` problems; ``problems``:

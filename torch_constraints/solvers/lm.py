@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 from .._cancel import checkpoint
+from .._progress import bar
 from .problem import BasisLeastSquares, SolveInfo
 
 __all__ = ["LevenbergMarquardt", "levenberg_marquardt"]
@@ -179,9 +180,7 @@ class _Bar:
     def __init__(self, desc: str | None, total: int):
         self.bar = None
         if desc:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=total, desc=desc, leave=False)
+            self.bar = bar(total=total, desc=desc)
 
     def update(self, n_active: int) -> None:
         if self.bar is not None:
