@@ -133,7 +133,8 @@ def main(argv=None) -> None:
         f"{args.trials} trials per case, one batched call per case; NPPE (eq. 14) on a test set "
         f'of the same system (absolute, not ×10⁻²); "ambiguous": problems the library warned '
         f'about (`train_info.ambiguous`); "closed form": problems whose fit the constant closed '
-        f"form made (`train_info.closed_form`; the rest are the paper's steps). Made by "
+        f"form made (`train_info.closed_form`; Alg. 1: the candidate-row subset reading; the rest "
+        f"are the paper's steps). Made by "
         f"`python experiments/general.py{cmd}` ({machine()}).",
         "",
         "| case | true rank | ranks (count) | correct | NPPE mean | NPPE median | ambiguous | closed form "
