@@ -64,15 +64,7 @@ rec = arm.generate("xpsi", n_traj=15, n_steps=50, seed=0)
 tc.io.write_csv(WORK / "data.csv", rec.X, rec.U, groups=rec.traj)
 
 ref = arm.generate("xpsi", n_traj=15, n_steps=50, seed=1)
-np.savez(
-    WORK / "test.npz",
-    X=ref.X.numpy(),
-    U=ref.U.numpy(),
-    N=ref.N.numpy(),
-    pi=ref.pi.numpy(),
-    u_ns=ref.u_ns.numpy(),
-    u_ts=ref.u_ts.numpy(),
-)
+ref.to_npz(WORK / "test.npz")  # X, U, groups and the ground truth N, pi, u_ns, u_ts
 
 print("".join((WORK / "data.csv").open().readlines()[:3]))
 

@@ -236,7 +236,6 @@ def test_csv_nan_row(tmp_path, capsys):
 
 def test_csv_other_problems(tmp_path, capsys):
     cases = {
-        "x0,u0,t\n1,2,3\n": "unknown column(s) 't'",
         "x0,u0\n1,2\n3\n": "line 3 has 1 fields",
         "x0,u0\n1,abc\n": "line 2, column u0: not a number: 'abc'",
         "x0,x0,u0\n1,2,3\n": "duplicate column(s) 'x0'",
@@ -457,3 +456,42 @@ def test_inspect_names_the_rows(data, tmp_path, capsys):
     assert "rows at x = (0.3, 1.2, 0.1)" in out
     rc, _, err = call(capsys, "inspect", m, "--at", "1,2")
     assert_error(rc, err, "--at has 2 values; the model takes P=3")
+
+
+def test_fit_own_csv_columns(tmp_path, capsys):
+    """A recording as it comes: its own column names (``--x-cols q0:q1``, ``--u-cols``,
+    ``--group-col``), ``;`` separated, other columns not read and named in a note; the model
+    is the one of the same data in the default layout."""
+    t = toy.generate("linear", 60, seed=0)[0]
+    X, U = t.X.numpy(), t.U.numpy()
+    Xl, Ul = X.tolist(), U.tolist()
+    own = tmp_path / "own.csv"
+    lines = ["time;q0;q1;dq0;dq1;trial"] + [
+        f"{0.1 * n};{Xl[n][0]!r};{Xl[n][1]!r};{Ul[n][0]!r};{Ul[n][1]!r};{n // 10}" for n in range(60)
+    ]
+    own.write_text("\n".join(lines) + "\n")
+    plain = tmp_path / "plain.csv"
+    tc.io.write_csv(plain, X, U, np.arange(60) // 10)
+    opts = [*TOY_OPTS]
+    rc, out, err = call(
+        capsys,
+        "fit",
+        own,
+        "-o",
+        tmp_path / "a.pt",
+        "--x-cols",
+        "q0:q1",
+        "--u-cols",
+        "dq0,dq1",
+        "--group-col",
+        "trial",
+        *opts,
+    )
+    assert rc == 0, err
+    assert "6 groups" in out and "note: column(s) not read: time" in out
+    rc, _, err = call(capsys, "fit", plain, "-o", tmp_path / "b.pt", *opts)
+    assert rc == 0, err
+    Xt = torch.as_tensor(X)
+    assert torch.equal(tc.load(tmp_path / "a.pt").projection(Xt), tc.load(tmp_path / "b.pt").projection(Xt))
+    rc, _, err = call(capsys, "fit", own, "-o", tmp_path / "c.pt", "--x-cols", "q0:q3", *opts)
+    assert_error(rc, err, "x_cols: no column(s) 'q2', 'q3'")

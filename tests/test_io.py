@@ -409,3 +409,44 @@ def test_folders_and_pipes_are_named_so(tmp_path):
         tc.read_recording(fifo)  # refused before opening it (opening a FIFO would block)
     with pytest.raises(FileNotFoundError, match="no data file"):
         tc.read_recording(tmp_path / "none.csv")
+
+
+def test_csv_columns_by_name_and_truth(tmp_path):
+    """Own column names and ranges, ground-truth columns (pi, u_ns, u_ts, N row-major), other
+    columns listed as not read; column options on an .npz are refused."""
+    p = tmp_path / "r.csv"
+    p.write_text(
+        "t,a0,a1,b,pi0,pi1,N0_0,N0_1,N1_0,N1_1,extra\n"
+        "0,1,2,3,0.5,0.25,1,0,0,0,9\n"
+        "1,4,5,6,0.75,0.125,0,0,0,1,9\n"
+    )
+    rec = tc.read_recording(p, x_cols="a0:a1", u_cols=["b", "t"])
+    assert rec.X.tolist() == [[1, 2], [4, 5]] and rec.U.tolist() == [[3, 0], [6, 1]]
+    assert rec.truth["pi"].tolist() == [[0.5, 0.25], [0.75, 0.125]]
+    assert rec.truth["N"].tolist() == [[[1, 0], [0, 0]], [[0, 0], [0, 1]]]
+    assert rec.ignored == ["extra"]
+    with pytest.raises(ValueError, match="named twice"):
+        tc.read_recording(p, x_cols="a0:a1", u_cols="a1,b")
+    with pytest.raises(ValueError, match="runs backwards"):
+        tc.read_recording(p, x_cols="a1:a0", u_cols="b")
+    q = tmp_path / "r.npz"
+    np.savez(q, X=np.ones((3, 1)), U=np.ones((3, 1)))
+    with pytest.raises(ValueError, match="name CSV columns"):
+        tc.read_recording(q, x_cols="x0")
+
+
+def test_recordings_and_system_data_save_as_npz(tmp_path):
+    from torch_constraints.systems.planar_arm import PlanarArm
+
+    a = PlanarArm().generate("xz", 3, 10, seed=0)
+    a.to_npz(tmp_path / "arm.npz")
+    rec = tc.read_recording(tmp_path / "arm.npz")
+    assert np.array_equal(rec.X, a.X.numpy()) and rec.groups.tolist() == a.traj.tolist()
+    assert np.array_equal(rec.truth["N"], a.N.numpy())
+    rec.save(tmp_path / "again.npz")
+    back = tc.read_recording(tmp_path / "again.npz")
+    assert (
+        np.array_equal(back.U, rec.U)
+        and back.groups.dtype == np.int64
+        and sorted(back.truth) == sorted(rec.truth)
+    )

@@ -179,7 +179,7 @@ def cmd_fit(args) -> int:
         raise CLIError("--features jacobian needs --urdf FILE and --link NAME")
     device = _device(args.device)
     with _user_errors():
-        rec = io.read_recording(args.data)
+        rec = io.read_recording(args.data, x_cols=args.x_cols, u_cols=args.u_cols, group_col=args.group_col)
     Np, P = rec.X.shape
     Q = rec.U.shape[1]
     features, spec = None, None
@@ -188,6 +188,11 @@ def cmd_fit(args) -> int:
         _check_joint_data(spec, P, Q, str(args.data))
     ng = "" if rec.groups is None else f", {len(set(rec.groups.tolist()))} groups"
     print(f"data {args.data}: {Np} points, P={P} state and Q={Q} action columns{ng}")
+    if rec.ignored:
+        shown = ", ".join(rec.ignored[:8]) + (
+            f", … ({len(rec.ignored)} in all)" if len(rec.ignored) > 8 else ""
+        )
+        print(f"note: column(s) not read: {shown}")
     if spec is not None:
         print(f"candidate rows (Algorithm 1): {', '.join(spec['row_names'])}")
     options = dict(
@@ -408,6 +413,16 @@ def build_parser() -> argparse.ArgumentParser:
         "data", metavar="DATA", help=".npz (arrays X, U, optional groups) or .csv (x0.., u0.., group)"
     )
     f.add_argument("--out", "-o", required=True, metavar="MODEL", help="model file to write (e.g. model.pt)")
+    f.add_argument(
+        "--x-cols",
+        metavar="COLS",
+        default=None,
+        help="CSV state columns, e.g. q0:q6 or a,b,c (default: x0, x1, …)",
+    )
+    f.add_argument("--u-cols", metavar="COLS", default=None, help="CSV action columns (default: u0, u1, …)")
+    f.add_argument(
+        "--group-col", metavar="NAME", default=None, help="CSV column of group labels (default: group)"
+    )
     f.add_argument(
         "--features",
         choices=("none", "jacobian"),

@@ -1,6 +1,8 @@
 """Reading recordings: ``.npz`` (arrays ``X``, ``U``, optional ``groups`` and ground truth
-``N``, ``pi``, ``u_ns``, ``u_ts``; other arrays are ignored) or ``.csv`` (a header row, then
-exactly the columns ``x0 … x{P-1}``, ``u0 … u{Q-1}`` and optionally ``group``, in any order).
+``N``, ``pi``, ``u_ns``, ``u_ts``; other arrays are not read) or ``.csv`` (a header row; the
+columns ``x0 … x{P-1}``, ``u0 … u{Q-1}`` and optionally ``group`` in any order, or the ones
+``x_cols``, ``u_cols``, ``group_col`` name; ground truth ``pi0…``, ``u_ns0…``, ``u_ts0…``,
+``N0_0…``; other columns are not read and listed in ``Recording.ignored``).
 
 A missing file raises ``FileNotFoundError``; every problem with a file's contents raises
 ``ValueError`` with a one-line reason naming the file, the array or column and, for
@@ -24,7 +26,7 @@ import numpy as np
 
 from ._files import atomic_write
 
-__all__ = ["Recording", "read_recording", "write_csv", "TRUTH_KEYS"]
+__all__ = ["Recording", "read_recording", "write_csv", "write_npz", "TRUTH_KEYS"]
 
 #: Optional ground-truth arrays of an ``.npz`` recording and their shapes.
 TRUTH_KEYS = {"N": "(N, Q, Q)", "pi": "(N, Q)", "u_ns": "(N, Q)", "u_ts": "(N, Q)"}
@@ -39,6 +41,12 @@ class Recording:
     U: np.ndarray
     groups: np.ndarray | None = None
     truth: dict = field(default_factory=dict)
+    #: CSV columns that were not read (named in a note by ``torch-constraints fit``)
+    ignored: list = field(default_factory=list)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the recording as an ``.npz`` (:func:`write_npz`)."""
+        write_npz(path, self.X, self.U, self.groups, **self.truth)
 
 
 def _fail(path: Path, msg: str):
@@ -164,9 +172,53 @@ def _label(cell: str) -> int:
         return int(v)
 
 
-def _read_csv(path: Path) -> dict:
-    """Columns ``x*``, ``u*`` and ``group`` of a CSV file (``,`` or ``;`` separated, a UTF-8
-    byte-order mark allowed); errors name the file's line numbers."""
+def _columns(path: Path, header: list[str], spec, what: str) -> list[int]:
+    """Indices of the columns ``spec`` names: a list of names, or a string of names and
+    ranges separated by commas (``"q0:q6"`` is ``q0, q1, …, q6``)."""
+    names: list[str] = []
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    for item in items:
+        item = str(item).strip()
+        m = re.fullmatch(r"(\w*?)(\d+):(\w*?)(\d+)", item, re.ASCII)
+        if m and m.group(1) == m.group(3):
+            a, b = int(m.group(2)), int(m.group(4))
+            if b < a:
+                _fail(path, f"{what} range {item!r} runs backwards")
+            names += [f"{m.group(1)}{k}" for k in range(a, b + 1)]
+        elif item:
+            names.append(item)
+    if not names:
+        _fail(path, f"{what} names no columns")
+    where = {h: i for i, h in enumerate(header)}
+    missing = [n for n in names if n not in where]
+    if missing:
+        _fail(path, f"{what}: no column(s) {_few(missing)} (header: {_few(header)})")
+    return [where[n] for n in names]
+
+
+def _truth_columns(header: list[str], Q: int) -> dict[str, list[int]]:
+    """Ground-truth blocks present in full: ``pi0…``, ``u_ns0…``, ``u_ts0…`` (``Q`` each) and
+    ``N0_0 … N{Q-1}_{Q-1}`` (row-major)."""
+    where = {h: i for i, h in enumerate(header)}
+    out = {}
+    for k in ("pi", "u_ns", "u_ts"):
+        if f"{k}0" in where:  # (a header of 50 000 columns has none: nothing built)
+            names = [f"{k}{i}" for i in range(Q)]
+            if all(n in where for n in names):
+                out[k] = [where[n] for n in names]
+    if "N0_0" in where and Q * Q <= len(header):
+        names = [f"N{i}_{j}" for i in range(Q) for j in range(Q)]
+        if all(n in where for n in names):
+            out["N"] = [where[n] for n in names]
+    return out
+
+
+def _read_csv(path: Path, x_cols=None, u_cols=None, group_col: str | None = None) -> dict:
+    """Columns of a CSV file (``,`` or ``;`` separated, a UTF-8 byte-order mark allowed): the
+    states ``x_cols`` (default ``x0, x1, …``), actions ``u_cols`` (default ``u0, …``), labels
+    ``group_col`` (default ``group`` where present) and ground truth (``pi0…``, ``u_ns0…``,
+    ``u_ts0…``, ``N0_0…``); other columns are not read and listed as ``ignored``. Errors name
+    the file's line numbers."""
     rows, lines = [], []
     try:
         with open(path, newline="", encoding="utf-8-sig") as f:
@@ -186,13 +238,19 @@ def _read_csv(path: Path) -> dict:
     dup = sorted(h for h, c in Counter(header).items() if c > 1)
     if dup:
         _fail(path, f"duplicate column(s) {_few(dup)}")
-    xi, ui = _column_block(path, header, "x"), _column_block(path, header, "u")
-    gi = header.index("group") if "group" in header else None
-    used = xi + ui
+    xi = _column_block(path, header, "x") if x_cols is None else _columns(path, header, x_cols, "x_cols")
+    ui = _column_block(path, header, "u") if u_cols is None else _columns(path, header, u_cols, "u_cols")
+    if group_col is not None and group_col not in header:
+        _fail(path, f"group_col: no column {group_col!r} (header: {_few(header)})")
+    gname = group_col if group_col is not None else ("group" if "group" in header else None)
+    gi = header.index(gname) if gname is not None else None
+    both = set(xi) & set(ui) | ({gi} & (set(xi) | set(ui)) if gi is not None else set())
+    if both:
+        _fail(path, f"column(s) {_few([header[i] for i in sorted(both)])} named twice (x, u or group)")
+    truth = _truth_columns(header, len(ui))
+    used = xi + ui + [c for cols in truth.values() for c in cols]
     taken = set(used) | ({gi} if gi is not None else set())
-    unknown = [h for i, h in enumerate(header) if i not in taken]
-    if unknown:
-        _fail(path, f"unknown column(s) {_few(unknown)} (expected x0…, u0…, optional group)")
+    ignored = [h for i, h in enumerate(header) if i not in taken]
     if not body:
         _fail(path, "no data rows after the header")
     data = np.empty((len(body), len(used)))
@@ -212,7 +270,7 @@ def _read_csv(path: Path) -> dict:
                     raise ValueError(row[gi])
                 labels[r] = v
             except ValueError:
-                _fail(path, f"line {ln}, column group: not an integer label: {row[gi]!r}")
+                _fail(path, f"line {ln}, column {gname}: not an integer label: {row[gi]!r}")
     bad = ~np.isfinite(data)
     if bad.any():
         rr = np.flatnonzero(bad.any(1))
@@ -222,8 +280,13 @@ def _read_csv(path: Path) -> dict:
             f"NaN/Inf in {len(rr)} row(s), at line(s) {_lines([body_lines[i] for i in rr])} "
             f"(first: line {body_lines[r0]}, column {header[c0]} = {body[r0][c0].strip()!r})",
         )
-    nx = len(xi)
-    out = {"X": data[:, :nx], "U": data[:, nx:]}
+    nx, nu = len(xi), len(ui)
+    out = {"X": data[:, :nx], "U": data[:, nx : nx + nu], "ignored": ignored}
+    at = nx + nu
+    for k, cols in truth.items():
+        block = data[:, at : at + len(cols)]
+        out[k] = block.reshape(-1, nu, nu) if k == "N" else block
+        at += len(cols)
     if labels is not None:
         out["groups"] = labels
     return out
@@ -247,10 +310,18 @@ def _groups(path: Path, g: np.ndarray, N: int) -> np.ndarray:
     return gf.astype(np.int64)
 
 
-def read_recording(path: str | os.PathLike, max_bytes: int | None = None) -> Recording:
+def read_recording(
+    path: str | os.PathLike,
+    max_bytes: int | None = None,
+    x_cols=None,
+    u_cols=None,
+    group_col: str | None = None,
+) -> Recording:
     """Read and check a recording (see the module docstring for the formats). ``max_bytes``:
     the most memory one ``.npz`` array may claim (default: :func:`_read_npz`'s limit, which
-    refuses decompression bombs)."""
+    refuses decompression bombs). CSV only: ``x_cols``, ``u_cols`` (lists of names, or strings
+    such as ``"q0:q6"`` or ``"a,b,c"``) and ``group_col`` name the columns to read instead of
+    ``x0…``, ``u0…``, ``group``; other columns are listed in ``Recording.ignored``."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no data file at {path}")
@@ -259,9 +330,11 @@ def read_recording(path: str | os.PathLike, max_bytes: int | None = None) -> Rec
         _fail(path, f"is {kind}, not a data file")
     suffix = path.suffix.lower()
     if suffix == ".npz":
+        if (x_cols, u_cols, group_col) != (None, None, None):
+            _fail(path, "x_cols, u_cols and group_col name CSV columns; an .npz has arrays X, U, groups")
         raw = _read_npz(path, max_bytes)
     elif suffix == ".csv":
-        raw = _read_csv(path)
+        raw = _read_csv(path, x_cols, u_cols, group_col)
     else:
         _fail(path, f"unknown data format {suffix!r} (expected .npz or .csv)")
     for k in ("X", "U"):
@@ -287,7 +360,7 @@ def read_recording(path: str | os.PathLike, max_bytes: int | None = None) -> Rec
             _fail(path, f"{k} must have shape {shape} = {want}, got {A.shape}")
         _bad_rows(path, k, A)
         truth[k] = A
-    return Recording(X, U, groups, truth)
+    return Recording(X, U, groups, truth, list(raw.get("ignored", [])))
 
 
 def write_csv(path: str | os.PathLike, X, U, groups=None) -> None:
@@ -306,3 +379,27 @@ def write_csv(path: str | os.PathLike, X, U, groups=None) -> None:
         buf.write(",".join(cells) + "\n")
     text = buf.getvalue().encode()
     atomic_write(path, lambda f: f.write(text))
+
+
+def write_npz(path: str | os.PathLike, X, U, groups=None, **truth) -> None:
+    """Write ``X (N, P)``, ``U (N, Q)`` (float64), integer ``groups (N,)`` and ground truth
+    (:data:`TRUTH_KEYS`) as an ``.npz`` recording that :func:`read_recording` reads, atomically."""
+    unknown = sorted(set(truth) - set(TRUTH_KEYS))
+    if unknown:
+        raise ValueError(f"unknown ground-truth array(s) {unknown}: expected {', '.join(TRUTH_KEYS)}")
+    arrays = {"X": _as_array(X), "U": _as_array(U)}
+    if groups is not None:
+        arrays["groups"] = np.asarray(_as_array(groups, float_=False)).astype(np.int64)
+    arrays.update({k: _as_array(v) for k, v in truth.items() if v is not None})
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    data = buf.getvalue()
+    atomic_write(path, lambda f: f.write(data))
+
+
+def _as_array(A, float_: bool = True) -> np.ndarray:
+    """A tensor (any device) or array-like as a numpy array (float64 unless ``float_=False``)."""
+    if hasattr(A, "detach"):
+        A = A.detach().cpu().numpy()
+    A = np.asarray(A)
+    return A.astype(np.float64) if float_ else A

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import torch
 
+from ._record import NpzMixin
+
 
 def as_generator(seed: int | torch.Generator | None) -> torch.Generator | None:
     """``seed`` of the systems' ``generate``: an int (a fresh seeded generator), a
@@ -17,7 +19,7 @@ def as_generator(seed: int | torch.Generator | None) -> torch.Generator | None:
 
 
 @dataclass
-class TrajectoryData:
+class TrajectoryData(NpzMixin):
     """Fields every simulated trajectory set has (``M`` points, trajectory-major); the systems'
     data classes add their settings and document the shapes."""
 

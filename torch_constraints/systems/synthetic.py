@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from ._euler import as_generator
+from ._record import NpzMixin
 
 __all__ = ["SyntheticData", "constant_constraint", "curve_normal", "NS_POLICIES"]
 
@@ -29,7 +30,7 @@ NS_POLICIES = ("linear", "nonlinear")
 
 
 @dataclass
-class SyntheticData:
+class SyntheticData(NpzMixin):
     """Observations ``X, U (M, Q)`` and ground truth ``A (M, S, Q)``, ``N (M, Q, Q)``, ``pi``,
     ``u_ns``, ``u_ts (M, Q)``; ``traj (M,)`` the trajectory of every point (each point its own
     when drawn per point), for ``groups=``."""

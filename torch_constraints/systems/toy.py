@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ._record import NpzMixin
+
 __all__ = ["POLICIES", "ToyData", "toy_policy", "generate"]
 
 POLICIES = ("linear", "limit_cycle", "sinusoidal")
@@ -43,7 +45,7 @@ def toy_policy(name: str, X: Tensor) -> Tensor:
 
 
 @dataclass
-class ToyData:
+class ToyData(NpzMixin):
     """Observations ``X, U (B, N, 2)`` and ground truth: ``A (B, N, 1, 2)``, ``N (B, N, 2, 2)``,
     ``pi``, ``u_ns``, ``u_ts``, ``b (B, N, 1)``, the angle ``theta (B,)`` of constant
     constraints (``nan`` when state-dependent)."""
