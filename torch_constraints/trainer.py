@@ -487,19 +487,25 @@ class Trainer:
         """Algorithm 1 under the joint method: the paper's fit (eq. 12 on step 1's ``u_ns``),
         replaced where the candidate-row subsets read the rank clearly
         (:class:`~torch_constraints.learn.subsets.SubsetRows`: the fewest rows whose ``N_T u``
-        is predictable held out) by that selection and ``u_ns = N_T u`` regressed on RBFs."""
-        fit = self._fit(stages, X, U, Phi, features, None, M_ns, progress)
-        info = fit.info
-        info.method = "joint"
+        is predictable held out) by that selection and ``u_ns = N_T u`` regressed on RBFs.
+        Where every problem reads clearly the paper's fit is not run (no step 1)."""
         B, N, Q = U.shape
         R = Phi.shape[-2]
         S_max = self._max_rank(R, Q)
         if n_subsets(R, S_max) > MAX_SUBSETS:  # too many rows to read by subsets: the paper's
-            info.closed_form = torch.zeros(B, dtype=torch.bool, device=U.device)
+            fit = self._fit(stages, X, U, Phi, features, None, M_ns, progress)
+            fit.info.method = "joint"
+            fit.info.closed_form = torch.zeros(B, dtype=torch.bool, device=U.device)
             return fit
         Un, scale = normalise(U)
         sf = stages.subsets.fit(X, Un, Phi, self.groups, S_max)
         todo = sf.clear
+        if bool(todo.all()):
+            fit = self._empty_fit(X, Un, Phi, features, sf, S_max)
+        else:
+            fit = self._fit(stages, X, U, Phi, features, None, M_ns, progress)
+        info = fit.info
+        info.method = "joint"
         info.closed_form = todo
         if not bool(todo.any()):
             return fit
@@ -520,6 +526,39 @@ class Trainer:
         cost = NullSpaceResidual(Un)(Uc, slice(None)).square().sum((-1, -2))
         info.ns_cost = torch.where(todo, cost, info.ns_cost)
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
+
+    def _empty_fit(self, X, Un, Phi, features, sf: SubsetFit, S_max: int) -> Fit:
+        """A fit with no rows (the row basis as the paper's fit makes it), for
+        :meth:`_fit_subsets` to fill in: every problem's rows come from the subset reading."""
+        B, N, Q = Un.shape
+        sub = selection_points(N, self.select_points, self.seed, self.groups, Un.device)
+        M_c = (
+            (16 if X.shape[-1] <= 2 else 20)
+            if self.constraint_basis == "auto"
+            else int(self.constraint_basis)
+        )
+        basis_c = RBFBasis.fit(
+            X if sub is None else X[:, sub],
+            M_c,
+            self.centres,
+            seed=self.seed,
+            width_scale=self.constraint_width,
+        )
+        R = Phi.shape[-2]
+        cm = ConstraintModel(basis_c, [], torch.zeros(B, 0, dtype=torch.bool, device=Un.device), R, features)
+        zeros = Un.new_zeros(B)
+        info = TrainInfo(
+            Un.new_full((B, S_max + 1), math.nan),
+            zeros,
+            sf.basis.num_basis,
+            M_c,
+            torch.zeros(B, 0, dtype=torch.long, device=Un.device),
+            [],
+            torch.zeros(B, dtype=torch.long, device=Un.device),
+            zeros.clone(),
+        )
+        ns = NullSpaceComponent(sf.basis, sf.W, Un.new_ones(B))
+        return Fit(ns, cm, Un.new_zeros(B, N, Q), info)
 
     def _closed_form_reference(self, stages: _Stages, X, Un, sub, S_max: int) -> tuple[Tensor, Tensor]:
         """The closed form's held-out eq. (10) ``(B,)`` on the row-model selection's split, and

@@ -88,3 +88,26 @@ def test_too_many_candidate_rows_are_not_read():
             None,
             9,
         )
+
+
+def test_a_clear_batch_skips_step_1(arm, monkeypatch):
+    """Where every problem reads clearly the paper's fit (step 1, eq. 12) is not run; a clear
+    problem gets the same model as in a batch with an unclear one (where it is run)."""
+    from torch_constraints import trainer as trainer_module
+
+    g = torch.Generator().manual_seed(0)
+    clear = arm.generate("x", 12, 25, seed=2)
+    noisy = clear.u_ns + 0.03 * clear.u_ns.std() * torch.randn(clear.U.shape, generator=g, dtype=DT)
+    feats = lambda q: arm.task(q)[1]  # noqa: E731
+    both = tc.learn_constraints(
+        torch.stack([clear.X, clear.X]), torch.stack([clear.U, noisy]), groups=clear.traj, features=feats
+    )
+    assert both.train_info.closed_form.tolist() == [True, False]
+    calls = []
+    real = trainer_module.Trainer._fit
+    monkeypatch.setattr(
+        trainer_module.Trainer, "_fit", lambda self, *a, **k: calls.append(1) or real(self, *a, **k)
+    )
+    alone = tc.learn_constraints(clear.X, clear.U, groups=clear.traj, features=feats)
+    assert calls == [] and alone.rank == 1 and bool(alone.train_info.closed_form[0])
+    torch.testing.assert_close(alone.projection(clear.X), both[0].projection(clear.X), rtol=0, atol=1e-12)
