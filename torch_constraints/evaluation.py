@@ -12,6 +12,7 @@ from torch import Tensor
 from .checks import as_tensor
 from .metrics import ncpe, nnce, npoe, nppe, nupe
 from .model import LearnedConstraints
+from .monitor import EVAL_METRICS
 from .objectives import eq10
 
 __all__ = ["evaluate"]
@@ -102,6 +103,8 @@ def evaluate(
         with SummaryWriter(log_dir=target) as w:
             for k, v in out.items():
                 w.add_scalar(f"eval/{k}", float(v.double().mean()), step)
+                if k in EVAL_METRICS:  # the training run's HParams metrics
+                    w.add_scalar(f"hparam/{k}", float(v.double().mean()), step)
             P = Xt.shape[-1]
             if P == 2 and Q == 2 and (unst is not None or Nt is not None):
                 from .monitor import field_figure

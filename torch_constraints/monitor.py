@@ -13,7 +13,9 @@ batched call, the first :data:`LOG_PROBLEMS` problems get a ``problem{b}/`` pref
   ``rank/chosen`` the kept rank and ``rank/eq10_chosen`` eq. (10) there;
 * ``refine/refitted`` — 1 where ``refine="eq10"`` refitted the problem, else 0 (only with
   ``refine="eq10"``; ``mean/refine/refitted`` the share over a batch);
-* hparams (the configuration; metrics ``hparam/rank``, ``hparam/eq10``);
+* hparams (the configuration; metrics ``hparam/rank``, ``hparam/eq10`` and the evaluation
+  metrics ``hparam/NPPE``, ``hparam/NPOE``, ``hparam/NNCE``, which
+  ``evaluate(model, …, log_dir=True)`` fills in);
 * figures: ``figures/rank_curve`` and, for 2-D states and actions, ``figures/field`` (the
   learnt ũ_ns field and constraint direction over the observations);
 * :func:`~torch_constraints.evaluate` with ``log_dir=True`` adds ``eval/NPPE``, ``eval/NPOE``,
@@ -34,6 +36,10 @@ __all__ = ["new_run_dir", "log_training", "rank_figure", "field_figure", "LOG_PR
 
 #: problems of a batched call that get their own scalars (the rest only enter the means)
 LOG_PROBLEMS = 4
+
+
+#: evaluation metrics declared as HParams metrics at training (``evaluate`` writes them)
+EVAL_METRICS = ("NPPE", "NPOE", "NNCE")
 
 
 def new_run_dir(log_dir, run_name: str | None, algorithm: int, batch: int) -> str:
@@ -87,9 +93,10 @@ def log_training(writer, info, model, X: torch.Tensor, U: torch.Tensor) -> None:
     hp = {k: v if isinstance(v, (int, float, str, bool)) else str(v) for k, v in model.config.items()}
     hp["algorithm"] = model.algorithm
     hp["batch"] = B
-    writer.add_hparams(
-        hp, {"hparam/rank": float(ranks.double().mean()), "hparam/eq10": float(chosen.mean())}, run_name="."
-    )
+    metrics = {"hparam/rank": float(ranks.double().mean()), "hparam/eq10": float(chosen.mean())}
+    # declared now, filled by evaluate(log_dir=True): the HParams table shows the latest value
+    metrics.update({f"hparam/{k}": math.nan for k in EVAL_METRICS})
+    writer.add_hparams(hp, metrics, run_name=".")
     writer.add_figure("figures/rank_curve", rank_figure(info.eq10[0], int(ranks[0])), 0)
     if X.shape[-1] == 2 and U.shape[-1] == 2:
         m0 = model if B == 1 else model[0]
