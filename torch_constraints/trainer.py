@@ -347,17 +347,7 @@ class Trainer:
         # Step 2: the row basis and, per problem, the row model (and ridge).
         R = Phi.shape[-2] if Phi is not None else Q
         S_max = self._max_rank(R, Q)
-        if self.constraint_basis == "auto":
-            M_c = 16 if X.shape[-1] <= 2 else 20
-        else:
-            M_c = int(self.constraint_basis)
-        basis_c = RBFBasis.fit(
-            X if sub is None else X[:, sub],
-            M_c,
-            self.centres,
-            seed=self.seed,
-            width_scale=self.constraint_width,
-        )
+        M_c, basis_c = self._row_basis(X, sub)
         beta_c = basis_c(X) if M_c > 1 else Un.new_ones(B, N, 1)
         auto_ridge = self.row_ridge == "auto"
         ridges = Un.new_zeros(B) if auto_ridge else None  # per problem, once chosen
@@ -527,23 +517,22 @@ class Trainer:
         info.ns_cost = torch.where(todo, cost, info.ns_cost)
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
 
+    def _row_basis(self, X: Tensor, sub: Tensor | None) -> tuple[int, RBFBasis]:
+        """``(M_c, basis)``: the RBFs of the row angles, ``constraint_basis`` of them
+        (``"auto"``: 16 for ``P <= 2``, else 20), placed on the model-selection points ``sub``."""
+        if self.constraint_basis == "auto":
+            M_c = 16 if X.shape[-1] <= 2 else 20
+        else:
+            M_c = int(self.constraint_basis)
+        Xs = X if sub is None else X[:, sub]
+        return M_c, RBFBasis.fit(Xs, M_c, self.centres, seed=self.seed, width_scale=self.constraint_width)
+
     def _empty_fit(self, X, Un, Phi, features, sf: SubsetFit, S_max: int) -> Fit:
         """A fit with no rows (the row basis as the paper's fit makes it), for
         :meth:`_fit_subsets` to fill in: every problem's rows come from the subset reading."""
         B, N, Q = Un.shape
         sub = selection_points(N, self.select_points, self.seed, self.groups, Un.device)
-        M_c = (
-            (16 if X.shape[-1] <= 2 else 20)
-            if self.constraint_basis == "auto"
-            else int(self.constraint_basis)
-        )
-        basis_c = RBFBasis.fit(
-            X if sub is None else X[:, sub],
-            M_c,
-            self.centres,
-            seed=self.seed,
-            width_scale=self.constraint_width,
-        )
+        M_c, basis_c = self._row_basis(X, sub)
         R = Phi.shape[-2]
         cm = ConstraintModel(basis_c, [], torch.zeros(B, 0, dtype=torch.bool, device=Un.device), R, features)
         zeros = Un.new_zeros(B)

@@ -128,10 +128,10 @@ class SubsetRows:
         basis = pick_bases(cands, pick_T.gather(1, chosen[:, None]).squeeze(1))
         Vc = V.view(B, N, len(subsets), Q)[torch.arange(B, device=Un.device), :, chosen]
         W = lstsq_weights(hat_basis(basis(X)), Vc)
-        mask = torch.zeros(B, S_max + 1, R, dtype=torch.bool, device=Un.device)
-        for b in range(B):
-            for k in range(S_max + 1):
-                mask[b, k, list(subsets[int(best_idx[b, k])])] = True
+        members = torch.zeros(len(subsets), R, dtype=torch.bool, device=Un.device)
+        for t, T in enumerate(subsets):
+            members[t, list(T)] = True
+        mask = members[best_idx]  # (B, S_max + 1, R)
         rows = _selection_rows(mask[torch.arange(B, device=Un.device), rank], Un.dtype)
         return SubsetFit(rank, rows, clear, E, basis, W, mask)
 
