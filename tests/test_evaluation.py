@@ -29,7 +29,9 @@ def test_evaluate_matches_hand_computed_metrics_and_logs_them(limit_cycle_data, 
     assert float(out["eq10"]) == pytest.approx(float(by_hand), rel=1e-10)
     ea = events(model.run_dir)
     for k in ("NPPE", "NPOE", "NNCE"):  # also the HParams metrics training declared
-        assert ea.Scalars(f"hparam/{k}")[-1].value == pytest.approx(float(out[k]), rel=1e-6)
+        # the latest step (event files written in one second may be read in any order)
+        latest = max(ea.Scalars(f"hparam/{k}"), key=lambda e: e.step)
+        assert latest.step == 1 and latest.value == pytest.approx(float(out[k]), rel=1e-6)
     for k in ("NPPE", "NPOE", "NNCE", "eq10"):
         assert ea.Scalars(f"eval/{k}")[0].value == pytest.approx(float(out[k]), rel=1e-6)
     assert "figures/field_vs_truth" in ea.Tags()["images"]

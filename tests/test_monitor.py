@@ -131,3 +131,65 @@ def test_runs_started_at_once_get_their_own_folders(tmp_path):
         pids.append(pid)
     assert [os.waitstatus_to_exitcode(os.waitpid(p, 0)[1]) for p in pids] == [0] * 6
     assert len(list((tmp_path / "logs").iterdir())) == 6
+
+
+def _interrupt_at_rows(monkeypatch, seen: list):
+    """The first final row solve reads the run folder's events (what tensorboard would show
+    then) into ``seen`` and raises ``KeyboardInterrupt`` (a Ctrl-C during step 2)."""
+    from torch_constraints.learn.rank import RankGrowth
+
+    def grow(self, data, S_max, model, recorder, *args, **kw):
+        if recorder.final:
+            run = next(p for p in seen[0].iterdir() if p.is_dir())
+            seen.append((data.B, set(events(str(run)).Tags()["scalars"])))
+            raise KeyboardInterrupt
+        return grow.orig(self, data, S_max, model, recorder, *args, **kw)
+
+    grow.orig = RankGrowth.grow
+    monkeypatch.setattr(RankGrowth, "grow", grow)
+
+
+@pytest.mark.parametrize("B, workers", [(1, 1), (5, 2)])
+def test_curves_appear_while_the_fit_runs_and_survive_an_interrupt(tmp_path, monkeypatch, B, workers):
+    """Step 1's eq. (6) curve is in the run folder, flushed, before step 2 starts (also from the
+    worker threads of a split batch, under each problem's own prefix), and still there after
+    a Ctrl-C ends the fit."""
+    d = toy.generate("limit_cycle", 120, trials=B, seed=2)
+    X, U = (d.X[0], d.U[0]) if B == 1 else (d.X, d.U)
+    seen: list = [tmp_path]
+    _interrupt_at_rows(monkeypatch, seen)
+    with pytest.raises(KeyboardInterrupt):
+        tc.learn_constraints(X, U, log_dir=tmp_path, method="paper", ns_basis=9, workers=workers)
+    want = {"step1/eq6/restart0"} if B == 1 else {f"problem{b}/step1/eq6/restart0" for b in range(4)}
+    # during the fit: the problems of the part that reached step 2 first (parts 0-2 and 3-4;
+    # the other part may be writing at that moment)
+    part_size, during = seen[1]
+    mine = (
+        {"step1/eq6/restart0"}
+        if B == 1
+        else {t for t in want if int(t[7]) < 3}
+        if part_size == 3
+        else {"problem3/step1/eq6/restart0"}
+    )
+    assert mine <= during, during
+    run = next(p for p in tmp_path.iterdir() if p.is_dir())
+    ea = events(str(run))
+    assert want <= set(ea.Tags()["scalars"])  # after the interrupt
+    assert "problem4/step1/eq6/restart0" not in ea.Tags()["scalars"]  # LOG_PROBLEMS = 4
+    tag = sorted(want)[0]
+    assert len(ea.Scalars(tag)) >= 2 and all(math.isfinite(e.value) for e in ea.Scalars(tag))
+
+
+def test_live_curves_are_the_finished_fits(limit_cycle_data, tmp_path):
+    """Written live or at the end, a finished fit's solver curves are its ``train_info.log``:
+    each tag once per solve, the values of the history."""
+    train, _ = limit_cycle_data
+    model = tc.learn_constraints(train.X, train.U, log_dir=tmp_path, run_name="live", method="paper")
+    ea = events(model.run_dir)
+    for tag, hist in model.train_info.log:
+        n = sum(1 for t, _ in model.train_info.log if t == tag)
+        got = [e.value for e in ea.Scalars(f"{tag}/restart0")]
+        finite = [float(v) for v in hist[:, 0, 0] if math.isfinite(float(v))]
+        assert len(got) == n * len(finite) if n == 1 else len(got) >= len(finite), tag
+        if n == 1:
+            assert got == pytest.approx(finite, rel=1e-6), tag  # tensorboard stores float32

@@ -204,15 +204,21 @@ def learn_constraints(
                 f"features must give candidate rows with Q={Q} columns, got {tuple(Phi.shape[2:])}"
             )
 
-    writer = run_dir = None
+    writer = run_dir = live = None
     if log_dir is not None:
         from torch.utils.tensorboard import SummaryWriter
 
-        from .monitor import new_run_dir
+        from .monitor import LiveLog, new_run_dir
 
         run_dir = new_run_dir(log_dir, run_name, algorithm=1 if phi is not None else 2, batch=B)
-        writer = SummaryWriter(log_dir=run_dir)
-    fit = trainer.fit(X, U, phi, U_ns)
+        writer = SummaryWriter(log_dir=run_dir, flush_secs=5)
+        live = LiveLog(writer, B)
+    try:
+        fit = trainer.fit(X, U, phi, U_ns, live=live)
+    except BaseException:  # an interrupted or failed fit keeps what it logged
+        if writer is not None:
+            writer.close()
+        raise
     info = fit.info
     config = {
         "ns_basis": info.ns_basis,
@@ -244,7 +250,7 @@ def learn_constraints(
         from .monitor import log_training
 
         try:
-            log_training(writer, info, model, X, U)
+            log_training(writer, info, model, X, U, live=True)
         finally:
             writer.close()
         model.run_dir = run_dir

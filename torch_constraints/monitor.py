@@ -1,8 +1,10 @@
 """Tensorboard monitoring of training runs.
 
 :func:`~torch_constraints.learn_constraints` with ``log_dir=`` writes one run folder per call
-(``log_dir/run_name``, see :func:`new_run_dir`) so that runs sit side by side. Tags (for a
-batched call, the first :data:`LOG_PROBLEMS` problems get a ``problem{b}/`` prefix):
+(``log_dir/run_name``, see :func:`new_run_dir`) so that runs sit side by side. The solver
+histories are written while the fit runs, each as its solve ends (:class:`LiveLog`), the rest
+when it has ended; an interrupted fit keeps what it wrote. Tags (for a batched call, the first
+:data:`LOG_PROBLEMS` problems get a ``problem{b}/`` prefix):
 
 * ``step1/eq6/restart0`` — eq. (6) per iteration of the final step-1 solve;
 * ``rows/{model}/row{s}/{constant|rbf}/restart{c}`` — the row's objective (eq. 8, or eq. 12
@@ -27,12 +29,13 @@ from __future__ import annotations
 import math
 import os
 import re
+import threading
 import time
 from pathlib import Path
 
 import torch
 
-__all__ = ["new_run_dir", "log_training", "rank_figure", "field_figure", "LOG_PROBLEMS"]
+__all__ = ["new_run_dir", "log_training", "LiveLog", "rank_figure", "field_figure", "LOG_PROBLEMS"]
 
 #: problems of a batched call that get their own scalars (the rest only enter the means)
 LOG_PROBLEMS = 4
@@ -68,11 +71,47 @@ def _scalars(writer, tag: str, values, start: int = 0) -> None:
             writer.add_scalar(tag, v, start + i)
 
 
-def log_training(writer, info, model, X: torch.Tensor, U: torch.Tensor) -> None:
-    """Write the tags listed in the module docstring for a finished training."""
+def _prefix(b: int, B: int) -> str:
+    return "" if B == 1 else f"problem{b}/"
+
+
+class LiveLog:
+    """The solver histories of a running fit, written to a tensorboard run as each solve ends
+    and flushed, so that curves appear during training and an interrupted fit keeps them (a
+    :class:`~torch_constraints.learn.record.LiveSink`; tags as in :func:`log_training`).
+
+    Args:
+        writer: the run's ``SummaryWriter``.
+        n_problems: ``B`` of the whole batch (problem prefixes as in :func:`log_training`).
+        index: for a part of a split batch, its problems' indices in the batch.
+    """
+
+    def __init__(self, writer, n_problems: int, index: torch.Tensor | None = None, lock=None):
+        self.writer, self.n_problems, self.index = writer, n_problems, index
+        self._lock = lock or threading.Lock()  # the parts of a split batch share the writer
+
+    def part(self, idx: torch.Tensor) -> LiveLog:
+        index = idx if self.index is None else self.index[idx.to(self.index.device)]
+        return LiveLog(self.writer, self.n_problems, index.cpu(), self._lock)
+
+    def __call__(self, tag: str, history: torch.Tensor) -> None:
+        problems = range(history.shape[1]) if self.index is None else self.index.tolist()
+        with self._lock:
+            for b, g in enumerate(problems):
+                if g < LOG_PROBLEMS:
+                    for c in range(history.shape[2]):
+                        _scalars(
+                            self.writer, f"{_prefix(g, self.n_problems)}{tag}/restart{c}", history[:, b, c]
+                        )
+            self.writer.flush()
+
+
+def log_training(writer, info, model, X: torch.Tensor, U: torch.Tensor, live: bool = False) -> None:
+    """Write the tags listed in the module docstring for a finished training (``live``: the
+    solver histories were written during training by a :class:`LiveLog`)."""
     B = model.batch_size
-    prefixes = [""] if B == 1 else [f"problem{b}/" for b in range(min(B, LOG_PROBLEMS))]
-    for tag, hist in info.log:  # (T, B, C)
+    prefixes = [_prefix(b, B) for b in range(min(B, LOG_PROBLEMS))]
+    for tag, hist in [] if live else info.log:  # (T, B, C)
         for b, pre in enumerate(prefixes):
             for c in range(hist.shape[2]):
                 _scalars(writer, f"{pre}{tag}/restart{c}", hist[:, b, c])

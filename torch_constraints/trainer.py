@@ -22,7 +22,7 @@ from .choices import CENTRES, METHODS, OBJECTIVES, REFINES, check_choice
 from .learn.constant import EXPLAINED_MAX, ConstantFit, ConstantRows
 from .learn.parallel import Fit, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
-from .learn.record import Recorder, TrainInfo
+from .learn.record import LiveSink, Recorder, TrainInfo
 from .learn.refine import JointRefit, hat_basis, lstsq_weights
 from .learn.residuals import NullSpaceResidual
 from .learn.rows import RowData, RowFitter, RowModel
@@ -280,9 +280,14 @@ class Trainer:
         U: Tensor,
         features: Callable[[Tensor], Tensor] | None = None,
         U_ns: Tensor | None = None,
+        live: LiveSink | None = None,
     ) -> Fit:
         """Learn from ``X (B, N, P)``, ``U (B, N, Q)`` (optionally candidate rows
         ``features: X (B, N, P) -> (B, N, R, Q)`` and a given ``u_ns`` ``U_ns (B, N, Q)``).
+
+        ``live``: where the solver histories of the fit go as soon as each solve ends
+        (:class:`~torch_constraints.learn.record.LiveSink`, e.g. a tensorboard run); they are
+        also in ``TrainInfo.log``.
 
         Returns a :class:`~torch_constraints.learn.parallel.Fit`. With more than one worker
         (``workers``) the batch is split over threads."""
@@ -301,7 +306,8 @@ class Trainer:
         # a given u_ns removes eq. (6)'s ambiguity, the joint method's reason: the paper's rows
         fit = self._fit_joint if self.method == "joint" and U_ns is None else self._fit
         if n == 1:
-            return _warn_ambiguous(fit(stages, X, U, Phi, features, U_ns, M_ns, self.progress))
+            recorder = Recorder(X.shape[0], self.progress, live=live)
+            return _warn_ambiguous(fit(stages, X, U, Phi, features, U_ns, M_ns, recorder))
         pick = lambda t, idx: None if t is None else t[idx]  # noqa: E731
 
         def part(i: int, idx: Tensor) -> Fit:  # only the first part shows progress bars
@@ -313,7 +319,7 @@ class Trainer:
                 features,
                 pick(U_ns, idx),
                 M_ns,
-                self.progress and i == 0,
+                Recorder(len(idx), self.progress and i == 0, live=None if live is None else live.part(idx)),
             )
 
         return _warn_ambiguous(run_split(part, X.shape[0], n, X.device))
@@ -323,11 +329,10 @@ class Trainer:
         return max(0, min(S_max, R))
 
     def _fit(
-        self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, progress: bool, reference=None
+        self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, recorder: Recorder, reference=None
     ) -> Fit:
         """:meth:`fit` for one part of the batch (``Phi`` evaluated, ``M_ns`` chosen)."""
         B, N, Q = U.shape
-        recorder = Recorder(B, progress)
         sub = selection_points(N, self.select_points, self.seed, self.groups, U.device)
         groups_sub = self.groups if sub is None or self.groups is None else self.groups[sub.cpu()]
         Un, scale = normalise(U)
@@ -340,6 +345,7 @@ class Trainer:
             Uns = f1.basis(X) @ f1.W
             ns_cost = f1.cost
             log.append(("step1/eq6", torch.stack(f1.info.history).view(-1, B, 1)))
+            recorder.emit(*log[-1])
         else:
             ns_model, Uns = None, U_ns / scale[:, None, None]
             ns_cost = NullSpaceResidual(Un)(Uns, slice(None)).square().sum((-1, -2))
@@ -415,7 +421,7 @@ class Trainer:
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
 
     # ------------------------------------------------------------------ method="joint"
-    def _fit_joint(self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, progress: bool) -> Fit:
+    def _fit_joint(self, stages: _Stages, X, U, Phi, features, U_ns, M_ns: int, recorder: Recorder) -> Fit:
         """:meth:`fit` of ``method="joint"`` for one part of the batch. First the closed form
         (:class:`~torch_constraints.learn.constant.ConstantRows`: a constant constraint,
         ``u_ns`` and the rank jointly, the rank read off the predictability spectrum). Where it
@@ -431,9 +437,9 @@ class Trainer:
         S_max = self._max_rank(Q, Q)
         # max_rank=0 asks for step 1 alone (eq. 6 as the paper writes it)
         if Phi is not None and S_max > 0:
-            return self._fit_subsets(stages, X, U, Phi, features, M_ns, progress)
+            return self._fit_subsets(stages, X, U, Phi, features, M_ns, recorder)
         if S_max == 0:
-            fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, progress)
+            fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, recorder)
             fit.info.method = "joint"
             return fit
         cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub)
@@ -441,7 +447,7 @@ class Trainer:
         reference = None
         if self.row_model == "auto" and self.constraint_basis != 1 and bool(use.any()):
             reference = (*self._closed_form_reference(stages, X, Un, sub, S_max), use)
-        fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, progress, reference)
+        fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, recorder, reference)
         info = fit.info
         info.method = "joint"
         info.predictability = cf.rho
@@ -473,7 +479,7 @@ class Trainer:
         info.row_kind = row_kind
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
 
-    def _fit_subsets(self, stages: _Stages, X, U, Phi, features, M_ns: int, progress: bool) -> Fit:
+    def _fit_subsets(self, stages: _Stages, X, U, Phi, features, M_ns: int, recorder: Recorder) -> Fit:
         """Algorithm 1 under the joint method: the paper's fit (eq. 12 on step 1's ``u_ns``),
         replaced where the candidate-row subsets read the rank clearly
         (:class:`~torch_constraints.learn.subsets.SubsetRows`: the fewest rows whose ``N_T u``
@@ -483,7 +489,7 @@ class Trainer:
         R = Phi.shape[-2]
         S_max = self._max_rank(R, Q)
         if n_subsets(R, S_max) > MAX_SUBSETS:  # too many rows to read by subsets: the paper's
-            fit = self._fit(stages, X, U, Phi, features, None, M_ns, progress)
+            fit = self._fit(stages, X, U, Phi, features, None, M_ns, recorder)
             fit.info.method = "joint"
             fit.info.closed_form = torch.zeros(B, dtype=torch.bool, device=U.device)
             return fit
@@ -493,7 +499,7 @@ class Trainer:
         if bool(todo.all()):
             fit = self._empty_fit(X, Un, Phi, features, sf, S_max)
         else:
-            fit = self._fit(stages, X, U, Phi, features, None, M_ns, progress)
+            fit = self._fit(stages, X, U, Phi, features, None, M_ns, recorder)
         info = fit.info
         info.method = "joint"
         info.closed_form = todo

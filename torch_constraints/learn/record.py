@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import torch
 from torch import Tensor
 
 from .._progress import bar
 
-__all__ = ["Recorder", "TrainInfo"]
+__all__ = ["LiveSink", "Recorder", "TrainInfo"]
 
 
 @dataclass
@@ -52,6 +53,17 @@ class TrainInfo:
     closed_form: Tensor | None = None
 
 
+class LiveSink(Protocol):
+    """Receives solver histories while a fit runs (e.g. :class:`~torch_constraints.monitor.LiveLog`)."""
+
+    def __call__(self, tag: str, history: Tensor) -> None:
+        """``history (iterations + 1, B, restarts)`` of the fit's ``B`` problems (``nan`` for
+        problems the solve left out)."""
+
+    def part(self, idx: Tensor) -> LiveSink:
+        """The sink of a part of the batch: its problem ``i`` is problem ``idx[i]`` here."""
+
+
 @dataclass(frozen=True)
 class Recorder:
     """Where the stages of one fit report.
@@ -62,12 +74,15 @@ class Recorder:
         final: the fits that make the model (not model selection): their solves show
             iteration bars and, with :attr:`log`, have their histories recorded.
         log: the list that collects ``(tag, history)`` of the final row solves, or ``None``.
+        live: where step 1's history and, with :attr:`log`, the final row solves' histories
+            also go as each solve ends (a :class:`LiveSink`), or ``None``.
     """
 
     n_problems: int
     progress: bool = False
     final: bool = False
     log: list | None = None
+    live: LiveSink | None = None
 
     def selection(self) -> Recorder:
         """The recorder of model-selection fits: no histories, no iteration bars."""
@@ -97,3 +112,9 @@ class Recorder:
             full = hist.new_full((hist.shape[0], self.n_problems, C), math.nan)
             hist = full.index_copy(1, problems.to(hist.device), hist)
         self.log.append((tag, hist))
+        self.emit(tag, hist)
+
+    def emit(self, tag: str, history: Tensor) -> None:
+        """Hand ``history (T, n_problems, C)`` to :attr:`live` (if any)."""
+        if self.live is not None:
+            self.live(tag, history)
