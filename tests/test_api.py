@@ -410,7 +410,11 @@ def _check_model(model, X_in, kw: dict, spec: dict) -> None:
     ranks = model.ranks
     assert bool(((ranks >= 0) & (ranks <= cap)).all()), (ranks, cap)
     # Evaluate at the training states (as the model's dtype sees them) and at points around.
-    Xt = torch.as_tensor(np.array(X_in, dtype=np.float64) if isinstance(X_in, np.ndarray) else X_in.double())
+    Xt = (
+        torch.as_tensor(np.array(X_in, dtype=np.float64))
+        if not isinstance(X_in, torch.Tensor)
+        else X_in.double()
+    )
     lo, hi = Xt.amin(-2, keepdim=True), Xt.amax(-2, keepdim=True)
     around = lo + (hi - lo + 1e-3 * (1 + Xt.abs().amax())) * (
         3 * torch.rand(Xt.shape, generator=torch.Generator().manual_seed(0), dtype=Xt.dtype) - 1

@@ -16,9 +16,9 @@ from torch_constraints.systems import toy
 def test_wrong_type(xu):
     X, U = xu
     with pytest.raises(TypeError, match=r"\bX\b"):
-        tc.learn_constraints(X.tolist(), U)
+        tc.learn_constraints({"X": X}, U)  # lists are arrays (test_io), a dict is not
     with pytest.raises(TypeError, match=r"\bU\b"):
-        tc.learn_constraints(X, U.tolist())
+        tc.learn_constraints(X, "U.csv")
     with pytest.raises(TypeError, match=r"\bX\b"):
         tc.learn_constraints(X.to(torch.complex128), U)
     with pytest.raises(TypeError, match=r"\bU\b"):

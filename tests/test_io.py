@@ -17,12 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from helpers import ARGUMENTS, EXAMPLE_SECONDS, examples, time_limit
 from hypothesis import event, given
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import torch_constraints as tc
+from torch_constraints.systems import toy
 
 # --------------------------------------------------------------------------- properties: any file
 CSV_HEADER_TOKENS = ["x0", "x1", "x2", "u0", "u1", "u2", "group", "x3", "u7", " x1 ", "X0", "u", "junk", ""]
@@ -450,3 +452,50 @@ def test_recordings_and_system_data_save_as_npz(tmp_path):
         and back.groups.dtype == np.int64
         and sorted(back.truth) == sorted(rec.truth)
     )
+
+
+# ----------------------------------------------------------------------------- array-likes, pandas
+def test_lists_are_arrays(xu):
+    """Nested lists (and tuples) of numbers are arrays: the model of ``X.tolist()`` is the
+    model of ``X``; ragged or mixed ones are refused, naming the argument."""
+    X, U = xu
+    a = tc.learn_constraints(X.tolist(), U.tolist(), ns_basis=4, constraint_basis=1)
+    b = tc.learn_constraints(X, U, ns_basis=4, constraint_basis=1)
+    assert torch.equal(a.projection(X), b.projection(X))
+    assert torch.equal(a.projection(X.tolist()), b.projection(X))
+    with pytest.raises(ValueError, match="X: not a rectangular array"):
+        tc.learn_constraints([[0.0, 1.0], [2.0]], U)
+    with pytest.raises(TypeError, match="X must hold numbers only"):
+        tc.learn_constraints([[0.0, "a"], [None, 1.0]], U[:2])
+
+
+def test_dataframes_with_column_names(tmp_path):
+    """A pandas DataFrame is a recording as it comes: ``read_recording(df, x_cols=..,
+    u_cols=.., group_col=..)`` chooses its columns as a CSV file's (ranges, other columns
+    ignored, truth columns read) — the same Recording as the CSV of the same table; a frame
+    passed straight to ``learn_constraints`` is its array."""
+    pd = pytest.importorskip("pandas", reason="pandas is not installed (pip install pandas)")
+    t = toy.generate("linear", 60, seed=0)[0]
+    X, U, pi = t.X.numpy(), t.U.numpy(), t.pi.numpy()
+    df = pd.DataFrame(
+        {
+            "time": np.arange(60) * 0.1,
+            "q0": X[:, 0], "q1": X[:, 1], "dq0": U[:, 0], "dq1": U[:, 1],
+            "pi0": pi[:, 0], "pi1": pi[:, 1], "trial": np.arange(60) // 10,
+            "note": ["a"] * 60,
+        }
+    )  # fmt: skip
+    rec = tc.io.read_recording(df, x_cols="q0:q1", u_cols=["dq0", "dq1"], group_col="trial")
+    assert np.array_equal(rec.X, X) and np.array_equal(rec.U, U)
+    assert np.array_equal(rec.groups, np.arange(60) // 10) and np.array_equal(rec.truth["pi"], pi)
+    assert rec.ignored == ["time", "note"]
+    df.to_csv(tmp_path / "t.csv", index=False)
+    same = tc.io.read_recording(tmp_path / "t.csv", x_cols="q0:q1", u_cols=["dq0", "dq1"], group_col="trial")
+    assert np.array_equal(same.X, rec.X) and np.array_equal(same.U, rec.U) and same.ignored == rec.ignored
+    with pytest.raises(ValueError, match="DataFrame: column.*note.* not numeric"):
+        tc.io.read_recording(df, x_cols=["q0", "note"], u_cols="dq0:dq1")
+    with pytest.raises(ValueError, match="DataFrame: x_cols"):
+        tc.io.read_recording(df, x_cols=["q9"], u_cols="dq0:dq1")
+    m = tc.learn_constraints(df[["q0", "q1"]], df[["dq0", "dq1"]], ns_basis=4, constraint_basis=1)
+    ref = tc.learn_constraints(X, U, ns_basis=4, constraint_basis=1)
+    assert torch.equal(m.projection(X), ref.projection(X))

@@ -15,7 +15,7 @@ DT = torch.float64
 def test_prediction_input_checks(linear_toy_model, linear_toy):
     _, test = linear_toy
     with pytest.raises(TypeError, match=r"\bX\b"):
-        linear_toy_model.projection(test.X.tolist())
+        linear_toy_model.projection({"X": test.X})  # lists are arrays; a dict is not
     with pytest.raises(ValueError, match=r"\bX\b"):
         linear_toy_model.projection(test.X[None])
     with pytest.raises(ValueError, match="P=2"):

@@ -24,9 +24,20 @@ _INT_DTYPES = (
 
 
 def as_tensor(name: str, value: Any, dtype: torch.dtype, device) -> Tensor:
-    """``value`` (a tensor or numpy array of real numbers, any layout or strides) as a dense,
-    contiguous ``dtype`` tensor on ``device``. Anything else raises ``TypeError`` (or
-    ``ValueError`` for values that ``dtype`` cannot hold), the message naming ``name``."""
+    """``value`` (a tensor or numpy array of real numbers, any layout or strides; or an
+    array-like: nested lists or tuples of numbers, a pandas ``DataFrame`` or ``Series``, any
+    object with ``__array__``) as a dense, contiguous ``dtype`` tensor on ``device``. Anything
+    else raises ``TypeError`` (or ``ValueError`` for values that ``dtype`` cannot hold, or
+    ragged lists), the message naming ``name``."""
+    if not isinstance(value, (np.ndarray, Tensor)) and (
+        isinstance(value, (list, tuple)) or hasattr(value, "__array__")
+    ):
+        try:
+            value = np.asarray(value)
+        except (ValueError, TypeError) as e:  # ragged nesting, unconvertible items
+            raise ValueError(f"{name}: not a rectangular array of numbers ({e})") from None
+        if value.dtype == object:
+            raise TypeError(f"{name} must hold numbers only, got a mix of types (numpy dtype object)")
     if isinstance(value, np.ndarray):
         if isinstance(value, np.ma.MaskedArray):
             if np.ma.getmaskarray(value).any():
@@ -43,7 +54,10 @@ def as_tensor(name: str, value: Any, dtype: torch.dtype, device) -> Tensor:
             value = value.copy(order="C")  # torch wants writeable arrays, no negative strides
         value = torch.from_numpy(np.asarray(value))
     elif not isinstance(value, Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor or numpy.ndarray, got {type(value).__name__}")
+        raise TypeError(
+            f"{name} must be a torch.Tensor, numpy.ndarray or array-like (list, DataFrame), "
+            f"got {type(value).__name__}"
+        )
     if value.is_nested or value.layout != torch.strided:
         kind = "a nested" if value.is_nested else f"a {value.layout}"
         raise TypeError(f"{name} must be a dense tensor, got {kind} tensor")

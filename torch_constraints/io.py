@@ -21,6 +21,7 @@ import zipfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -213,6 +214,56 @@ def _truth_columns(header: list[str], Q: int) -> dict[str, list[int]]:
     return out
 
 
+def _select_columns(path, header: list[str], x_cols, u_cols, group_col):
+    """The columns of a table to read (CSV header or DataFrame): ``(xi, ui, gi, gname, truth,
+    used, ignored)`` — indices of the states, actions, group labels (``None``), the label
+    column's name, the ground-truth columns, every numeric column read, the names not read."""
+    dup = sorted(h for h, c in Counter(header).items() if c > 1)
+    if dup:
+        _fail(path, f"duplicate column(s) {_few(dup)}")
+    xi = _column_block(path, header, "x") if x_cols is None else _columns(path, header, x_cols, "x_cols")
+    ui = _column_block(path, header, "u") if u_cols is None else _columns(path, header, u_cols, "u_cols")
+    if group_col is not None and group_col not in header:
+        _fail(path, f"group_col: no column {group_col!r} (header: {_few(header)})")
+    gname = group_col if group_col is not None else ("group" if "group" in header else None)
+    gi = header.index(gname) if gname is not None else None
+    both = set(xi) & set(ui) | ({gi} & (set(xi) | set(ui)) if gi is not None else set())
+    if both:
+        _fail(path, f"column(s) {_few([header[i] for i in sorted(both)])} named twice (x, u or group)")
+    truth = _truth_columns(header, len(ui))
+    used = xi + ui + [c for cols in truth.values() for c in cols]
+    taken = set(used) | ({gi} if gi is not None else set())
+    ignored = [h for i, h in enumerate(header) if i not in taken]
+    return xi, ui, gi, gname, truth, used, ignored
+
+
+def _read_frame(frame, x_cols=None, u_cols=None, group_col: str | None = None) -> dict:
+    """The columns of a pandas ``DataFrame`` (or any table with ``columns`` and
+    ``to_numpy``), chosen as in a CSV file (:func:`_read_csv`)."""
+    where = "DataFrame"
+    header = [str(c) for c in frame.columns]
+    xi, ui, gi, gname, truth, used, ignored = _select_columns(where, header, x_cols, u_cols, group_col)
+    if len(frame) == 0:
+        _fail(where, "no rows")
+    table = frame.iloc[:, used]
+    kinds = [str(t) for t in table.dtypes]
+    numeric = [getattr(t, "kind", "O") in "biuf" for t in table.dtypes]  # pandas' own dtypes too
+    bad = [header[c] for c, ok in zip(used, numeric, strict=True) if not ok]
+    if bad:
+        _fail(where, f"column(s) {_few(bad)} are not numeric (dtypes {_few(kinds)})")
+    data = table.to_numpy(dtype=np.float64)
+    nx, nu = len(xi), len(ui)
+    out = {"X": data[:, :nx], "U": data[:, nx : nx + nu], "ignored": ignored}
+    at = nx + nu
+    for k, cols in truth.items():
+        block = data[:, at : at + len(cols)]
+        out[k] = block.reshape(-1, nu, nu) if k == "N" else block
+        at += len(cols)
+    if gi is not None:
+        out["groups"] = frame.iloc[:, gi].to_numpy()
+    return out
+
+
 def _read_csv(path: Path, x_cols=None, u_cols=None, group_col: str | None = None) -> dict:
     """Columns of a CSV file (``,`` or ``;`` separated, a UTF-8 byte-order mark allowed): the
     states ``x_cols`` (default ``x0, x1, …``), actions ``u_cols`` (default ``u0, …``), labels
@@ -235,22 +286,7 @@ def _read_csv(path: Path, x_cols=None, u_cols=None, group_col: str | None = None
     if not rows:
         _fail(path, "empty file (expected a header x0,…,u0,…)")
     header, body, body_lines = [h.strip() for h in rows[0]], rows[1:], lines[1:]
-    dup = sorted(h for h, c in Counter(header).items() if c > 1)
-    if dup:
-        _fail(path, f"duplicate column(s) {_few(dup)}")
-    xi = _column_block(path, header, "x") if x_cols is None else _columns(path, header, x_cols, "x_cols")
-    ui = _column_block(path, header, "u") if u_cols is None else _columns(path, header, u_cols, "u_cols")
-    if group_col is not None and group_col not in header:
-        _fail(path, f"group_col: no column {group_col!r} (header: {_few(header)})")
-    gname = group_col if group_col is not None else ("group" if "group" in header else None)
-    gi = header.index(gname) if gname is not None else None
-    both = set(xi) & set(ui) | ({gi} & (set(xi) | set(ui)) if gi is not None else set())
-    if both:
-        _fail(path, f"column(s) {_few([header[i] for i in sorted(both)])} named twice (x, u or group)")
-    truth = _truth_columns(header, len(ui))
-    used = xi + ui + [c for cols in truth.values() for c in cols]
-    taken = set(used) | ({gi} if gi is not None else set())
-    ignored = [h for i, h in enumerate(header) if i not in taken]
+    xi, ui, gi, gname, truth, used, ignored = _select_columns(path, header, x_cols, u_cols, group_col)
     if not body:
         _fail(path, "no data rows after the header")
     data = np.empty((len(body), len(used)))
@@ -311,7 +347,7 @@ def _groups(path: Path, g: np.ndarray, N: int) -> np.ndarray:
 
 
 def read_recording(
-    path: str | os.PathLike,
+    path: str | os.PathLike | Any,
     max_bytes: int | None = None,
     x_cols=None,
     u_cols=None,
@@ -321,7 +357,10 @@ def read_recording(
     the most memory one ``.npz`` array may claim (default: :func:`_read_npz`'s limit, which
     refuses decompression bombs). CSV only: ``x_cols``, ``u_cols`` (lists of names, or strings
     such as ``"q0:q6"`` or ``"a,b,c"``) and ``group_col`` name the columns to read instead of
-    ``x0…``, ``u0…``, ``group``; other columns are listed in ``Recording.ignored``."""
+    ``x0…``, ``u0…``, ``group``; other columns are listed in ``Recording.ignored``.
+    ``path`` may also be a pandas ``DataFrame``, whose columns are chosen as a CSV file's."""
+    if hasattr(path, "columns") and hasattr(path, "to_numpy"):  # a pandas DataFrame
+        return _recording("DataFrame", _read_frame(path, x_cols, u_cols, group_col))
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no data file at {path}")
@@ -337,6 +376,11 @@ def read_recording(
         raw = _read_csv(path, x_cols, u_cols, group_col)
     else:
         _fail(path, f"unknown data format {suffix!r} (expected .npz or .csv)")
+    return _recording(path, raw)
+
+
+def _recording(path, raw: dict) -> Recording:
+    """The checked :class:`Recording` of the arrays ``raw`` read from ``path``."""
     for k in ("X", "U"):
         if k not in raw:
             _fail(path, f"missing array {k!r} (found: {', '.join(sorted(raw)) or 'none'})")
