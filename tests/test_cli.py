@@ -495,3 +495,91 @@ def test_fit_own_csv_columns(tmp_path, capsys):
     assert torch.equal(tc.load(tmp_path / "a.pt").projection(Xt), tc.load(tmp_path / "b.pt").projection(Xt))
     rc, _, err = call(capsys, "fit", own, "-o", tmp_path / "c.pt", "--x-cols", "q0:q3", *opts)
     assert_error(rc, err, "x_cols: no column(s) 'q2', 'q3'")
+
+
+# ----------------------------------------------------------------------------- parity with the API
+def test_fit_members_is_the_librarys_ensemble(data, tmp_path, capsys):
+    """``fit --members 3`` writes the seed ensemble of ``learn_ensemble`` (seeds 5, 6, 7) as a
+    folder; ``evaluate`` and ``inspect`` read it; a file in the way is refused."""
+    out = tmp_path / "ens"
+    rc, printed, err = call(
+        capsys, "fit", data / "toy.npz", "-o", out, *TOY_OPTS, "--members", "3", "--seed", "5"
+    )
+    assert rc == 0, err
+    assert "ensemble of 3 fits (seeds 5..7): rank 1" in printed
+    ens = tc.load_ensemble(out)
+    rec = tc.io.read_recording(data / "toy.npz")
+    want = tc.learn_ensemble(rec.X, rec.U, seeds=[5, 6, 7], ns_basis=9, constraint_basis=4)
+    assert [m.rank for m in ens.members] == [m.rank for m in want.members]
+    torch.testing.assert_close(ens.projection(rec.X), want.projection(rec.X), rtol=0, atol=1e-12)
+    rc, printed, err = call(capsys, "evaluate", out, data / "toy.npz", "--json")
+    assert rc == 0, err
+    got = json.loads(printed)
+    lib = tc.evaluate(want, rec.X, rec.U, **rec.truth)
+    assert got["members"] == 3 and got["rank"] == 1
+    for k in ("NPPE", "NPOE", "NNCE", "eq10"):
+        value = got["metrics"][k] if k != "eq10" else got["eq10"]
+        assert value == pytest.approx(float(lib[k]), rel=1e-9, abs=1e-300)
+    rc, printed, err = call(capsys, "inspect", out)
+    assert rc == 0 and "ensemble of 3 fits: rank 1 (member ranks [1, 1, 1])" in printed
+    (tmp_path / "file.pt").write_bytes(b"x")
+    rc, _, err = call(capsys, "fit", data / "toy.npz", "-o", tmp_path / "file.pt", "--members", "2")
+    assert_error(rc, err, "is a file; --members 2 writes a folder")
+    rc, _, err = call(capsys, "fit", data / "toy.npz", "-o", out, "--members", "0")
+    assert rc == 2 and "expected a positive integer" in err
+
+
+def test_fit_row_model_and_threads(data, tmp_path, capsys):
+    """``--row-model constant`` reaches the library (the model's rows are state-independent
+    and equal those of the API call); ``--threads 1`` sets torch's thread count."""
+    out = tmp_path / "const.pt"
+    n = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        rc, _, err = call(
+            capsys, "fit", data / "toy.npz", "-o", out, *TOY_OPTS, "--row-model", "constant", "--threads", "1"
+        )
+        assert rc == 0, err
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(n)
+    m = tc.load(out)
+    assert m.config["row_model"] == "constant"
+    rec = tc.io.read_recording(data / "toy.npz")
+    want = tc.learn_constraints(rec.X, rec.U, ns_basis=9, constraint_basis=4, row_model="constant")
+    torch.testing.assert_close(m.projection(rec.X), want.projection(rec.X), rtol=0, atol=1e-12)
+    A = m.constraint(rec.X)
+    torch.testing.assert_close(A, A[:1].expand_as(A), rtol=0, atol=1e-12)  # one row everywhere
+    rc, _, err = call(capsys, "fit", data / "toy.npz", "-o", out, "--row-model", "mixed")
+    assert rc == 2 and "invalid choice: 'mixed'" in err
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_predict_writes_the_models_predictions(data, toy_model, tmp_path, capsys, suffix):
+    model, _ = toy_model
+    out = tmp_path / f"pred{suffix}"
+    rc, printed, err = call(capsys, "predict", model, data / "toy.npz", "--out", out)
+    assert rc == 0, err
+    assert f"wrote {out}: 60 states, N~ (2x2), A~ (1x2), u~_ns" in printed
+    m = tc.load(model)
+    X = torch.as_tensor(tc.io.read_recording(data / "toy.npz").X)
+    want = {"N": m.projection(X), "A": m.constraint(X), "u_ns": m.null_space_component(X)}
+    if suffix == ".npz":
+        with np.load(out) as f:
+            got = {k: torch.as_tensor(f[k]) for k in ("N", "A", "u_ns", "X")}
+    else:
+        import csv
+
+        with open(out) as f:
+            rows = list(csv.reader(f))
+        head, body = rows[0], torch.tensor([[float(v) for v in r] for r in rows[1:]], dtype=torch.float64)
+        assert head == ["x0", "x1", "N0_0", "N0_1", "N1_0", "N1_1", "A0_0", "A0_1", "u_ns0", "u_ns1"]
+        got = {"X": body[:, :2], "N": body[:, 2:6].view(-1, 2, 2), "A": body[:, 6:8].view(-1, 1, 2)}
+        got["u_ns"] = body[:, 8:]
+    assert torch.equal(got["X"], X)
+    for k, v in want.items():
+        assert torch.equal(got[k], v), k  # written exactly (repr of float64 in the CSV)
+    rc, _, err = call(capsys, "predict", model, data / "toy.npz", "--out", tmp_path / "pred.txt")
+    assert_error(rc, err, "give a .npz or .csv file name")
+    rc, _, err = call(capsys, "predict", model, data / "arm.npz", "--out", out)
+    assert_error(rc, err, "has P=3 state columns, but the model takes P=2")

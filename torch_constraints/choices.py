@@ -13,6 +13,7 @@ __all__ = [
     "OBJECTIVES",
     "REFINES",
     "METHODS",
+    "ROW_MODELS",
     "POLICY_MODELS",
     "check_choice",
 ]
@@ -22,7 +23,9 @@ CENTRES = ("auto", "grid", "cells", "kmeans")
 #: objectives that fit a constraint row: eq. (8) (Alg. 2), eq. (12) (Alg. 1, the same residual
 #: through the candidate rows), eq. (10) (both terms).
 OBJECTIVES = ("eq10", "eq8", "eq12")
-# Row models: the labels of torch_constraints.learn.rows.RowModel, or "auto".
+#: row models: ``"auto"`` or a label of :class:`~torch_constraints.learn.rows.RowModel`
+#: (``"mixed"`` is only chosen by ``"auto"``).
+ROW_MODELS = ("auto", "constant", "rbf")
 #: the joint refit of constant constraints after the rank is chosen.
 REFINES = ("none", "eq10")
 #: ``method``: the paper's steps as written, or with the closed form of constant constraints.

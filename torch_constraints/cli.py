@@ -9,6 +9,11 @@ Subcommands:
 * ``evaluate MODEL DATA``: rank, eq. (10) on ``DATA`` and, where ``DATA`` holds ground truth,
   NPPE (eq. 14), NPOE (eq. 15), NNCE (eq. 16).
 * ``inspect MODEL``: rank, options, eq. (10) per rank and the learnt rows at a state.
+* ``predict MODEL DATA --out OUT``: ``N~``, ``A~`` and ``u~_ns`` at each state of ``DATA``
+  (``.npz`` or ``.csv``).
+
+``fit --members K`` learns a seed ensemble (:func:`~torch_constraints.learn_ensemble`) and
+saves it as the folder ``MODEL``; ``evaluate``, ``predict`` and ``inspect`` take such a folder.
 
 Bad input (files, columns, values, options) exits with status 2 and one line on stderr,
 ``torch-constraints: error: <reason>`` (set ``TORCH_CONSTRAINTS_DEBUG=1`` for the traceback).
@@ -26,7 +31,7 @@ import time
 from pathlib import Path
 
 from ._files import atomic_write
-from .choices import CENTRES, METHODS, REFINES
+from .choices import CENTRES, METHODS, REFINES, ROW_MODELS
 
 PROG = "torch-constraints"
 METRICS = (("NPPE", "eq. 14", ("N", "pi")), ("NPOE", "eq. 15", ("u_ns",)), ("NNCE", "eq. 16", ("u_ns",)))
@@ -100,6 +105,30 @@ def _nonneg_int(s: str) -> int:
     return v
 
 
+def _pos_int(s: str) -> int:
+    v = _nonneg_int(s) if s.strip().lstrip("-").isdigit() else -1
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {s!r}")
+    return v
+
+
+def _threads_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--threads",
+        type=_pos_int,
+        default=None,
+        metavar="N",
+        help="torch CPU threads (default: torch's; 1 is fastest for one small problem)",
+    )
+
+
+def _set_threads(args) -> None:
+    if getattr(args, "threads", None) is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+
+
 def _names(s: str) -> list[str]:
     names = [n.strip() for n in s.split(",") if n.strip()]
     if not names:
@@ -168,8 +197,14 @@ def cmd_fit(args) -> int:
     """Learn a model from a recording and save it (and its sidecar ``MODEL.json``)."""
     from . import api, io
 
+    _set_threads(args)
     out = Path(args.out)
-    if out.is_dir():
+    ensemble = args.members > 1
+    if ensemble and out.is_file():
+        raise CLIError(
+            f"--out {out} is a file; --members {args.members} writes a folder, e.g. {out.with_suffix('')}"
+        )
+    if not ensemble and out.is_dir():
         raise CLIError(f"--out {out} is a folder; give a file name, e.g. {out / 'model.pt'}")
     if not out.parent.is_dir():
         raise CLIError(f"--out {out}: folder {out.parent} does not exist")
@@ -203,21 +238,22 @@ def cmd_fit(args) -> int:
         seed=args.seed,
         refine=args.refine,
         method=args.method,
+        row_model=args.row_model,
         policy=None if args.policy == "none" else args.policy,
     )
+    run = dict(
+        features=features,
+        groups=rec.groups,
+        device=device,
+        log_dir=args.log_dir,
+        run_name=args.run_name,
+        progress=not args.quiet,
+    )
     t0 = time.perf_counter()
+    if ensemble:
+        return _fit_ensemble(args, rec, options, run, out, t0)
     with _user_errors():
-        model = api.learn_constraints(
-            rec.X,
-            rec.U,
-            features=features,
-            groups=rec.groups,
-            device=device,
-            log_dir=args.log_dir,
-            run_name=args.run_name,
-            progress=not args.quiet,
-            **options,
-        )
+        model = api.learn_constraints(rec.X, rec.U, **run, **options)
     seconds = time.perf_counter() - t0
     try:
         digest = model.save(out)
@@ -253,12 +289,117 @@ def cmd_fit(args) -> int:
     return 0
 
 
+def _fit_ensemble(args, rec, options: dict, run: dict, out: Path, t0: float) -> int:
+    """``fit --members K``: a seed ensemble (:func:`~torch_constraints.learn_ensemble`) saved as
+    the folder ``out`` (every member file holds its candidate rows: no sidecar)."""
+    from .ensemble import learn_ensemble
+
+    seed = options.pop("seed")
+    seeds = list(range(seed, seed + args.members))
+    with _user_errors():
+        ens = learn_ensemble(rec.X, rec.U, seeds=seeds, **run, **options)
+    seconds = time.perf_counter() - t0
+    try:
+        ens.save(out)
+    except OSError as e:
+        raise CLIError(f"cannot write the ensemble to {out}: {e}") from e
+    ranks = [m.rank for m in ens.members]
+    print(
+        f"ensemble of {len(ranks)} fits (seeds {seeds[0]}..{seeds[-1]}): rank {ens.rank} "
+        f"(member ranks {ranks}; {len(ens.used)} of rank {ens.rank} averaged) in {seconds:.2f} s"
+    )
+    print(f"saved {out}/ (ensemble.json and {len(ranks)} member files)")
+    if args.log_dir is not None:
+        print(f"tensorboard runs, one per member: view with  tensorboard --logdir {args.log_dir}")
+    return 0
+
+
+# ------------------------------------------------------------------------------ predict
+def cmd_predict(args) -> int:
+    """Per state of DATA: ``N~`` (eq. 3), ``A~`` and ``u~_ns`` (eq. 6), written to ``--out``."""
+    import numpy as np
+
+    from . import io
+
+    _set_threads(args)
+    out = Path(args.out)
+    kind = out.suffix.lower()
+    if kind not in (".npz", ".csv"):
+        raise CLIError(f"--out {out}: give a .npz or .csv file name")
+    if not out.parent.is_dir():
+        raise CLIError(f"--out {out}: folder {out.parent} does not exist")
+    device = _device(args.device)
+    model, _ = _load_model(Path(args.model), device, args.urdf)
+    if getattr(model, "batched", False):
+        raise CLIError(f"{args.model} is a batched model (B={model.batch_size}); predict takes one problem")
+    with _user_errors():
+        rec = io.read_recording(args.data)
+    P = model.members[0].state_dim if hasattr(model, "members") else model.state_dim
+    if rec.X.shape[1] != P:
+        raise CLIError(f"{args.data} has P={rec.X.shape[1]} state columns, but the model takes P={P}")
+    import torch
+
+    X = torch.as_tensor(rec.X, dtype=model.dtype, device=model.device)
+    arrays = {"X": X, "N": model.projection(X), "A": model.constraint(X)}
+    if _has_ns(model):
+        arrays["u_ns"] = model.null_space_component(X)
+    arrays = {k: np.asarray(v.detach().cpu().numpy(), dtype=np.float64) for k, v in arrays.items()}
+    if kind == ".npz":
+        data = _npz_bytes(arrays)
+        atomic_write(out, lambda f: f.write(data))
+    else:
+        text = _prediction_csv(arrays)
+        atomic_write(out, lambda f: f.write(text.encode()))
+    n, S, Q = arrays["A"].shape
+    print(f"wrote {out}: {n} states, N~ ({Q}x{Q}), A~ ({S}x{Q}){', u~_ns' if 'u_ns' in arrays else ''}")
+    return 0
+
+
+def _has_ns(model) -> bool:
+    members = getattr(model, "used", None)
+    if members is not None:
+        return all(m.null_space_model is not None for m in members)
+    return model.null_space_model is not None
+
+
+def _npz_bytes(arrays: dict) -> bytes:
+    import io as _io
+
+    import numpy as np
+
+    buf = _io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _prediction_csv(arrays: dict) -> str:
+    import numpy as np
+
+    cols, blocks = [], []
+    for key, name in (("X", "x{}"), ("N", "N{}_{}"), ("A", "A{}_{}"), ("u_ns", "u_ns{}")):
+        if key not in arrays:
+            continue
+        a = arrays[key]
+        idx = np.ndindex(*a.shape[1:])
+        cols += [name.format(*i) for i in idx]
+        blocks.append(a.reshape(a.shape[0], -1))
+    table = np.concatenate(blocks, 1)
+    lines = [",".join(cols)] + [",".join(repr(v) for v in row) for row in table.tolist()]
+    return "\n".join(lines) + "\n"
+
+
 # ------------------------------------------------------------------------------ inspect
 def cmd_inspect(args) -> int:
     """The model in words (:meth:`LearnedConstraints.summary`)."""
     model, _ = _load_model(Path(args.model), None, args.urdf)
     if model.batched:
         raise CLIError(f"{args.model} is a batched model (B={model.batch_size}); inspect takes one problem")
+    head = ""
+    if hasattr(model, "members"):  # an ensemble: its rank, then each member in words
+        ranks = [m.rank for m in model.members]
+        head = f"ensemble of {len(ranks)} fits: rank {model.rank} (member ranks {ranks})\n"
+        model = model.members[0]
+        head += "member 0:\n"
     x = None
     if args.at is not None:
         try:
@@ -267,7 +408,7 @@ def cmd_inspect(args) -> int:
             raise CLIError(f"--at {args.at}: give the state as numbers separated by commas") from None
         if len(x) != model.config["state_dim"]:
             raise CLIError(f"--at has {len(x)} values; the model takes P={model.config['state_dim']}")
-    print(model.summary(x))
+    print(head + model.summary(x))
     return 0
 
 
@@ -276,6 +417,16 @@ def _load_model(path: Path, device, urdf_override: str | None):
     from .features import JacobianRows
     from .fileformat import load_checked
 
+    if path.is_dir():  # an ensemble folder (fit --members K)
+        from .ensemble import load_ensemble
+
+        try:
+            ens = load_ensemble(path, device)
+        except (ValueError, FileNotFoundError) as e:
+            raise CLIError(str(e)) from None
+        first = ens.members[0]
+        spec = first.features.spec() if isinstance(first.features, JacobianRows) else None
+        return ens, spec
     side = _sidecar(path)
     spec, digest = None, None
     if side.is_file():
@@ -328,13 +479,15 @@ def cmd_evaluate(args) -> int:
     from . import io
     from .evaluation import evaluate
 
+    _set_threads(args)
     device = _device(args.device)
     model, spec = _load_model(Path(args.model), device, args.urdf)
     if model.batched:
         raise CLIError(f"{args.model} is a batched model (B={model.batch_size}); evaluate takes one problem")
     with _user_errors():
         rec = io.read_recording(args.data)
-    P, Q = model.config["state_dim"], model.config["action_dim"]
+    first = model.members[0] if hasattr(model, "members") else model
+    P, Q = first.config["state_dim"], first.config["action_dim"]
     if rec.X.shape[1] != P or rec.U.shape[1] != Q:
         raise CLIError(
             f"{args.data} has P={rec.X.shape[1]} state and Q={rec.U.shape[1]} action columns, but the "
@@ -359,7 +512,8 @@ def cmd_evaluate(args) -> int:
         "data": os.fspath(args.data),
         "points": int(rec.X.shape[0]),
         "rank": int(res["rank"]),
-        "algorithm": model.algorithm,
+        "algorithm": first.algorithm,
+        "members": len(model.members) if first is not model else None,
         "eq10": None if e10 is None else float(e10),
         "metrics": metrics,
         "missing_truth": missing,
@@ -367,7 +521,9 @@ def cmd_evaluate(args) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
         return 0
-    alg = "Algorithm 1, rows " + ", ".join(spec["row_names"]) if spec else f"Algorithm {model.algorithm}"
+    alg = "Algorithm 1, rows " + ", ".join(spec["row_names"]) if spec else f"Algorithm {first.algorithm}"
+    if out["members"]:
+        alg += f"; an ensemble of {out['members']}"
     print(f"model {args.model}: rank {out['rank']} ({alg}), P={P}, Q={Q}")
     print(f"data {args.data}: {out['points']} points")
     if e10 is not None:
@@ -461,8 +617,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="'joint' (default): constant constraints of any null-space dimension in closed form "
         "(u~_ns, rows, rank); 'paper': the paper's steps as written (needed by --refine eq10)",
     )
+    f.add_argument(
+        "--row-model",
+        choices=ROW_MODELS,
+        default="auto",
+        help="rows: 'auto' (constant or state-dependent, by held-out eq. 10), 'constant' or 'rbf'",
+    )
+    f.add_argument(
+        "--members",
+        type=_pos_int,
+        default=1,
+        metavar="K",
+        help="K > 1: a seed ensemble of K fits (seeds SEED..SEED+K-1) saved as the folder MODEL",
+    )
     f.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     f.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
+    _threads_option(f)
     f.add_argument("--log-dir", metavar="DIR", help="write a tensorboard run to DIR/RUN")
     f.add_argument("--run-name", metavar="NAME", help="the run's folder name (default: time stamp)")
     f.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
@@ -486,7 +656,24 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print the results as JSON")
     e.add_argument("--urdf", metavar="FILE", help="URDF to use instead of the one named in MODEL.json")
     e.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
+    _threads_option(e)
     e.set_defaults(func=cmd_evaluate)
+
+    r = sub.add_parser(
+        "predict",
+        help="write a model's N~, A~ and u~_ns at the states of a recording",
+        description="Write, per state of DATA, the learnt projection N~ (eq. 3), rows A~ and "
+        "u~_ns (eq. 6) to OUT: .npz (arrays X, N (n, Q, Q), A (n, S, Q), u_ns (n, Q)) or .csv "
+        "(columns x*, N{i}_{j}, A{s}_{j}, u_ns{j}).",
+        formatter_class=fmt,
+    )
+    r.add_argument("model", metavar="MODEL", help="a model (or ensemble folder) written by 'fit'")
+    r.add_argument("data", metavar="DATA", help=".npz or .csv recording (its states are used)")
+    r.add_argument("--out", "-o", required=True, metavar="OUT", help="file to write: .npz or .csv")
+    r.add_argument("--urdf", metavar="FILE", help="URDF to use instead of the one the model holds")
+    r.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
+    _threads_option(r)
+    r.set_defaults(func=cmd_predict)
 
     i = sub.add_parser(
         "inspect",
