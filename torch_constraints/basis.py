@@ -179,7 +179,7 @@ class RBFBasis(nn.Module):
     def scaled(self, X: Tensor) -> Tensor:
         """``X (B, N, P)`` in the basis's coordinates: each column divided by its ``scale``
         (a power of two, so exact; ``X`` itself where every scale is 1)."""
-        if bool((self.scale == 1).all()):
+        if not torch.compiler.is_exporting() and bool((self.scale == 1).all()):
             return X
         return X / self.scale[:, None, :]
 
@@ -263,8 +263,15 @@ class RBFBasis(nn.Module):
         if self.num_basis == 1:
             return X.new_ones(*X.shape[:-1], 1)
         unit = length_unit(self.width)[:, None, None]
-        d2 = torch.cdist(self.scaled(X) / unit, self.scaled(self.centres) / unit).square()  # (B, N, M)
+        Xs, Cs = self.scaled(X) / unit, self.scaled(self.centres) / unit
+        exporting = torch.compiler.is_exporting()
+        mode = "use_mm_for_euclid_dist_if_necessary"  # matrix products above 25 points or centres
+        if exporting:  # no branch on N in an exported program: the choice of N <= 25
+            mode = "use_mm_for_euclid_dist" if self.num_basis > 25 else "donot_use_mm_for_euclid_dist"
+        d2 = torch.cdist(Xs, Cs, compute_mode=mode).square()  # (B, N, M)
         beta = normalised_gaussians(d2, self.width, unit)
+        if exporting:  # no data-dependent branch either (states whose d2 overflows give nan)
+            return beta
         bad = ~torch.isfinite(beta).all(-1)
         if bool(bad.any()):  # so far away that d2 overflowed for every centre
             b, n = bad.nonzero(as_tuple=True)

@@ -275,6 +275,16 @@ class LearnedConstraints:
 
         return save(self, path)
 
+    def export(self, path: str | os.PathLike, *, compiled: bool = False):
+        """Write this one-problem model as a program that maps states ``x (N, P)`` to
+        ``N~(x)``, ``A~(x)``, ``u~_ns(x)`` (and ``pi~(x)``) without this package:
+        ``torch.export`` (``compiled=False``, read by ``torch.export.load``) or an AOTInductor
+        package (``compiled=True``, read by ``torch._inductor.aoti_load_package`` or from C++)
+        (:func:`torch_constraints.export.export`). Returns the path."""
+        from .export import export
+
+        return export(self, path, compiled=compiled)
+
     def to(self, device=None, dtype: torch.dtype | None = None) -> LearnedConstraints:
         """Move the model (in place) and return it."""
         for m in (self._ns, self._cm, self._policy):

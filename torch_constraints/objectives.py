@@ -55,7 +55,33 @@ def row_space_projector(A: Tensor, rcond: float = 1e-10) -> Tensor:
     d = rcond * tr
     delta = torch.where(d > torch.finfo(A.dtype).tiny, d, torch.ones_like(tr))
     G = G + delta[..., None, None] * eye
+    if torch.compiler.is_exporting():  # compiled programs run torch.linalg through a slow fallback
+        return A.transpose(-1, -2) @ _spd_solve_unrolled(G, A)
     return A.transpose(-1, -2) @ linear_solve(G, A)
+
+
+def _spd_solve_unrolled(G: Tensor, B: Tensor) -> Tensor:
+    """``G^{-1} B`` for symmetric positive definite ``G (..., S, S)`` by a Cholesky
+    factorisation written out in elementwise operations (``S`` is small: the rank)."""
+    S = G.shape[-1]
+    L: list[list] = [[None] * S for _ in range(S)]
+    for j in range(S):
+        d = G[..., j, j] - sum((L[j][k] ** 2 for k in range(j)), torch.zeros_like(G[..., 0, 0]))
+        L[j][j] = d.sqrt()
+        for i in range(j + 1, S):
+            off = G[..., i, j] - sum((L[i][k] * L[j][k] for k in range(j)), torch.zeros_like(d))
+            L[i][j] = off / L[j][j]
+    y: list = [None] * S  # L y = B, then L^T x = y, row by row
+    for i in range(S):
+        acc = B[..., i, :] - sum(
+            (L[i][k][..., None] * y[k] for k in range(i)), torch.zeros_like(B[..., 0, :])
+        )
+        y[i] = acc / L[i][i][..., None]
+    x: list = [None] * S
+    for i in reversed(range(S)):
+        acc = y[i] - sum((L[k][i][..., None] * x[k] for k in range(i + 1, S)), torch.zeros_like(y[i]))
+        x[i] = acc / L[i][i][..., None]
+    return torch.stack(x, -2)
 
 
 def null_space_projector(A: Tensor, rtol: float | None = None) -> Tensor:
