@@ -144,10 +144,17 @@ def _load_urdf(text: str, what: str) -> yourdfpy.URDF:
 
 def _build_pk_chain(text: str, model: yourdfpy.URDF, dtype: torch.dtype, device: torch.device) -> pk.Chain:
     """Build a pytorch-kinematics chain whose offsets and axes are yourdfpy's float64 ones."""
+    from pytorch_kinematics.urdf_parser_py.xml_reflection import core
+
+    # pk's own parser writes a line to stderr per tag it does not model (e.g. pybullet's
+    # <contact>); yourdfpy has validated the file, and only the kinematics is read here
+    report, core.on_error = core.on_error, lambda message: None
     try:
         chain = pk.build_chain_from_urdf(text)
     except Exception as e:
         raise ValueError(f"pytorch-kinematics could not build a chain from the URDF: {e}") from e
+    finally:
+        core.on_error = report
     root = chain.find_frame(model.base_link)
     if root is None:
         raise ValueError(f"pytorch-kinematics chain has no root frame '{model.base_link}'")
