@@ -1,0 +1,92 @@
+"""The KUKA iiwa wiping a tilted surface (torch_constraints.systems.wiping, issue 23): the data
+satisfy eq. (1)-(3) with rank A = 3, the surface rows are W J(q), the task keeps the tool on the
+plane and the null-space policy wipes a circle in it."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+pytest.importorskip("pybullet_data", reason='the KUKA description needs pybullet: pip install -e ".[robots]"')
+
+from torch_constraints.systems.wiping import Plane, WipingArm  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return WipingArm()
+
+
+@pytest.fixture(scope="module")
+def data(arm):
+    return arm.generate(n_demos=4, n_steps=30, seed=3)
+
+
+def test_observations_follow_eq_1_to_3(data):
+    """u = A⁺b + Nπ, N = I − A⁺A a symmetric idempotent of rank 4 (A has rank 3), u_ts in the
+    row space, u_ns in the null space."""
+    torch.testing.assert_close(data.U, data.u_ts + data.u_ns, rtol=0, atol=1e-14)
+    assert bool((torch.linalg.matrix_rank(data.A) == 3).all())
+    N = data.N
+    torch.testing.assert_close(N, N.transpose(1, 2), rtol=0, atol=1e-12)
+    torch.testing.assert_close(N @ N, N, rtol=0, atol=1e-10)
+    assert torch.allclose(
+        torch.diagonal(N, dim1=1, dim2=2).sum(-1), torch.full((len(N),), 4.0, dtype=N.dtype)
+    )
+    torch.testing.assert_close(
+        (data.A @ data.u_ns[..., None])[..., 0], torch.zeros_like(data.b), rtol=0, atol=1e-10
+    )
+    torch.testing.assert_close((data.A @ data.U[..., None])[..., 0], data.b, rtol=0, atol=1e-10)
+    torch.testing.assert_close((N @ data.pi[..., None])[..., 0], data.u_ns, rtol=0, atol=1e-12)
+
+
+def test_rows_are_the_surface_rows_of_the_jacobian(arm, data):
+    """A(q) = W J(q): the tool's velocity along n and its rotation about e1, e2."""
+    plane = data.planes[0]
+    q = data.X[:5]
+    J = arm.tool(q)[2]
+    torch.testing.assert_close(data.A[:5, 0], plane.normal @ J[:, :3], rtol=0, atol=1e-14)
+    torch.testing.assert_close(data.A[:5, 1], plane.e1 @ J[:, 3:], rtol=0, atol=1e-14)
+    torch.testing.assert_close(data.A[:5, 2], plane.e2 @ J[:, 3:], rtol=0, atol=1e-14)
+    frame = torch.stack([plane.e1, plane.e2, plane.normal])
+    torch.testing.assert_close(frame @ frame.T, torch.eye(3, dtype=frame.dtype), rtol=0, atol=1e-14)
+    tilt = math.degrees(math.acos(float(plane.normal[2])))
+    assert tilt <= 30 * math.sqrt(2) + 1e-9  # roll and pitch within ±30°
+
+
+def test_the_task_keeps_the_tool_on_the_plane_and_pi_wipes(arm, data):
+    plane = data.planes[0]
+    height = ((data.tool - plane.point) * plane.normal).sum(-1)
+    first, last = height[data.step == 0], height[data.step == data.step.max()]
+    standoff = data.standoff
+    assert float((last - standoff).abs().max()) < 0.5 * float((first - standoff).abs().max())
+    # the wiping circle: the in-plane distance to its centre approaches the radius
+    d = data.tool - plane.centre
+    d = d - (d * plane.normal).sum(-1, keepdim=True) * plane.normal
+    rho_end = d[data.step == data.step.max()].norm(dim=-1)
+    assert float((rho_end - plane.radius).abs().max()) < 0.03
+    # the tool moves along the surface, far more than across it
+    v = torch.diff(data.tool.view(4, -1, 3), dim=1)
+    across = (v * plane.normal).sum(-1).abs().mean()
+    assert float(v.norm(dim=-1).mean()) > 3 * float(across)
+
+
+def test_home_pose_is_on_the_plane_pointing_into_it(arm):
+    plane = Plane.tilted(0.3, -0.4, (0.55, 0.05, 0.35))
+    q = arm.home(plane)
+    p, z, _ = arm.tool(q[None])
+    assert float((p[0] - plane.point).norm()) < 1e-6
+    assert float(torch.dot(z[0], -plane.normal)) > 1 - 1e-9
+
+
+def test_one_plane_per_demonstration(arm):
+    d = arm.generate(n_demos=3, n_steps=5, seed=1, per_demo_planes=True)
+    normals = torch.stack([p.normal for p in d.planes])
+    assert len({tuple(n.tolist()) for n in normals}) == 3
+    for k, plane in enumerate(d.planes):
+        A = d.A[d.traj == k]
+        torch.testing.assert_close(
+            A[:, 0], plane.normal @ arm.tool(d.X[d.traj == k])[2][:, :3], rtol=0, atol=1e-14
+        )
