@@ -110,6 +110,9 @@ import torch
 import torch_constraints as tc
 from torch_constraints.systems import toy
 
+# Python's own Ctrl-C handler even when started with SIGINT ignored (a background job of a
+# non-interactive shell inherits SIG_IGN, and Python then leaves it ignored)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 torch.set_num_threads(2)
 d = toy.generate("sinusoidal", 300, trials=64, seed=0)
 threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
