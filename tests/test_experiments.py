@@ -67,7 +67,7 @@ def digest(folder: Path) -> dict[str, str]:
 # ----------------------------------------------------------------------------- layout
 def test_layout():
     top = {p.stem for p in EXPERIMENTS.glob("*.py")}
-    assert top == {*ARTEFACTS, "bench", "export_bench", "general", "io_limits", "run", *SHARED}
+    assert top == {*ARTEFACTS, "bench", "export_bench", "general", "io_limits", "run", "wiping", *SHARED}
     assert {p.stem for p in (EXPERIMENTS / "ablations").glob("*.py")} == set(ABLATIONS)
     readme = (EXPERIMENTS / "ablations" / "README.md").read_text(encoding="utf-8")
     for name in ABLATIONS:  # each named with its command and results file, kept in results/
@@ -101,7 +101,7 @@ def test_list():
     r = run("--list")
     assert r.returncode == 0, r.stderr
     listed = {line.split()[0] for line in r.stdout.splitlines() if line.startswith("  ")}
-    assert listed == {*ARTEFACTS, "bench", "export_bench", "general", "io_limits", *ABLATIONS}
+    assert listed == {*ARTEFACTS, "bench", "export_bench", "general", "io_limits", "wiping", *ABLATIONS}
     assert "[--quick: --trials 2]" in r.stdout
 
 

@@ -58,7 +58,7 @@ def summary(model, x: Any = None, points: int | None = None) -> str:
             chose.append("rows " + ", ".join(kinds))
         lines.append("training chose: " + "; ".join(chose))
     else:
-        lines.append("training chose: (train_info is not saved in model files)")
+        lines.append("training chose: unknown for a loaded model (train_info is not saved in model files)")
     if x is None:
         x = model.constraint_model.basis.centres[0].mean(0)
     x = torch.as_tensor(x, dtype=model.dtype, device=model.device).reshape(1, P)
