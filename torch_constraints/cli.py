@@ -122,6 +122,18 @@ def _threads_option(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _model_options(p: argparse.ArgumentParser) -> None:
+    """``--urdf``, ``--device``, ``--threads`` of the commands that apply a model to data."""
+    p.add_argument("--urdf", metavar="FILE", help="URDF to use instead of the one the model holds")
+    p.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
+    _threads_option(p)
+
+
+def _first(model):
+    """The model itself, or an ensemble's first member (its sizes and algorithm)."""
+    return model.members[0] if hasattr(model, "members") else model
+
+
 def _set_threads(args) -> None:
     if getattr(args, "threads", None) is not None:
         import torch
@@ -334,7 +346,7 @@ def cmd_predict(args) -> int:
         raise CLIError(f"{args.model} is a batched model (B={model.batch_size}); predict takes one problem")
     with _user_errors():
         rec = io.read_recording(args.data)
-    P = model.members[0].state_dim if hasattr(model, "members") else model.state_dim
+    P = _first(model).state_dim
     if rec.X.shape[1] != P:
         raise CLIError(f"{args.data} has P={rec.X.shape[1]} state columns, but the model takes P={P}")
     import torch
@@ -345,8 +357,7 @@ def cmd_predict(args) -> int:
         arrays["u_ns"] = model.null_space_component(X)
     arrays = {k: np.asarray(v.detach().cpu().numpy(), dtype=np.float64) for k, v in arrays.items()}
     if kind == ".npz":
-        data = _npz_bytes(arrays)
-        atomic_write(out, lambda f: f.write(data))
+        atomic_write(out, lambda f: np.savez(f, **arrays))
     else:
         text = _prediction_csv(arrays)
         atomic_write(out, lambda f: f.write(text.encode()))
@@ -360,16 +371,6 @@ def _has_ns(model) -> bool:
     if members is not None:
         return all(m.null_space_model is not None for m in members)
     return model.null_space_model is not None
-
-
-def _npz_bytes(arrays: dict) -> bytes:
-    import io as _io
-
-    import numpy as np
-
-    buf = _io.BytesIO()
-    np.savez(buf, **arrays)
-    return buf.getvalue()
 
 
 def _prediction_csv(arrays: dict) -> str:
@@ -486,7 +487,7 @@ def cmd_evaluate(args) -> int:
         raise CLIError(f"{args.model} is a batched model (B={model.batch_size}); evaluate takes one problem")
     with _user_errors():
         rec = io.read_recording(args.data)
-    first = model.members[0] if hasattr(model, "members") else model
+    first = _first(model)
     P, Q = first.config["state_dim"], first.config["action_dim"]
     if rec.X.shape[1] != P or rec.U.shape[1] != Q:
         raise CLIError(
@@ -654,9 +655,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("model", metavar="MODEL", help="a model written by 'fit'")
     e.add_argument("data", metavar="DATA", help=".npz or .csv recording with the model's P and Q")
     e.add_argument("--json", action="store_true", help="print the results as JSON")
-    e.add_argument("--urdf", metavar="FILE", help="URDF to use instead of the one named in MODEL.json")
-    e.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
-    _threads_option(e)
+    _model_options(e)
     e.set_defaults(func=cmd_evaluate)
 
     r = sub.add_parser(
@@ -670,9 +669,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("model", metavar="MODEL", help="a model (or ensemble folder) written by 'fit'")
     r.add_argument("data", metavar="DATA", help=".npz or .csv recording (its states are used)")
     r.add_argument("--out", "-o", required=True, metavar="OUT", help="file to write: .npz or .csv")
-    r.add_argument("--urdf", metavar="FILE", help="URDF to use instead of the one the model holds")
-    r.add_argument("--device", default=None, help="torch device, e.g. cuda (default: cpu)")
-    _threads_option(r)
+    _model_options(r)
     r.set_defaults(func=cmd_predict)
 
     i = sub.add_parser(

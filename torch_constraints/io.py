@@ -251,16 +251,20 @@ def _read_frame(frame, x_cols=None, u_cols=None, group_col: str | None = None) -
     bad = [header[c] for c, ok in zip(used, numeric, strict=True) if not ok]
     if bad:
         _fail(where, f"column(s) {_few(bad)} are not numeric (dtypes {_few(kinds)})")
-    data = table.to_numpy(dtype=np.float64)
-    nx, nu = len(xi), len(ui)
+    out = _arrays(table.to_numpy(dtype=np.float64), len(xi), len(ui), truth, ignored)
+    if gi is not None:
+        out["groups"] = frame.iloc[:, gi].to_numpy()
+    return out
+
+
+def _arrays(data: np.ndarray, nx: int, nu: int, truth: dict, ignored: list[str]) -> dict:
+    """The columns read, ``data (N, nx + nu + truth)``, as the arrays of a recording."""
     out = {"X": data[:, :nx], "U": data[:, nx : nx + nu], "ignored": ignored}
     at = nx + nu
     for k, cols in truth.items():
         block = data[:, at : at + len(cols)]
         out[k] = block.reshape(-1, nu, nu) if k == "N" else block
         at += len(cols)
-    if gi is not None:
-        out["groups"] = frame.iloc[:, gi].to_numpy()
     return out
 
 
@@ -316,13 +320,7 @@ def _read_csv(path: Path, x_cols=None, u_cols=None, group_col: str | None = None
             f"NaN/Inf in {len(rr)} row(s), at line(s) {_lines([body_lines[i] for i in rr])} "
             f"(first: line {body_lines[r0]}, column {header[c0]} = {body[r0][c0].strip()!r})",
         )
-    nx, nu = len(xi), len(ui)
-    out = {"X": data[:, :nx], "U": data[:, nx : nx + nu], "ignored": ignored}
-    at = nx + nu
-    for k, cols in truth.items():
-        block = data[:, at : at + len(cols)]
-        out[k] = block.reshape(-1, nu, nu) if k == "N" else block
-        at += len(cols)
+    out = _arrays(data, len(xi), len(ui), truth, ignored)
     if labels is not None:
         out["groups"] = labels
     return out

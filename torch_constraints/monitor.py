@@ -111,10 +111,10 @@ def log_training(writer, info, model, X: torch.Tensor, U: torch.Tensor, live: bo
     solver histories were written during training by a :class:`LiveLog`)."""
     B = model.batch_size
     prefixes = [_prefix(b, B) for b in range(min(B, LOG_PROBLEMS))]
-    for tag, hist in [] if live else info.log:  # (T, B, C)
-        for b, pre in enumerate(prefixes):
-            for c in range(hist.shape[2]):
-                _scalars(writer, f"{pre}{tag}/restart{c}", hist[:, b, c])
+    if not live:
+        histories = LiveLog(writer, B)
+        for tag, hist in info.log:  # (T, B, C)
+            histories(tag, hist)
     ranks = model.ranks
     per_point = info.eq10 / X.shape[-2]  # eq10_per_point's unit, as fit and evaluate print
     for b, pre in enumerate(prefixes):
