@@ -81,9 +81,10 @@ def row(name: str, true_rank: int, ranks, e, seconds: float, info) -> str:
     ok = float((ranks == true_rank).double().mean())
     amb = int(info.ambiguous.sum()) if info.ambiguous is not None else 0
     closed = int(info.closed_form.sum()) if info.closed_form is not None else 0
+    held = int(info.heldout.sum()) if info.heldout is not None else 0
     return (
         f"| {name} | {true_rank} | {hist} | {100 * ok:.0f}% | {g(e.mean())} | {g(e.median())} | {amb} "
-        f"| {closed} | {seconds / B:.2f} |"
+        f"| {closed} | {held} | {seconds / B:.2f} |"
     )
 
 
@@ -133,13 +134,14 @@ def main(argv=None) -> None:
         f"{args.trials} trials per case, one batched call per case; NPPE (eq. 14) on a test set "
         f'of the same system (absolute, not ×10⁻²); "ambiguous": problems the library warned '
         f'about (`train_info.ambiguous`); "closed form": problems whose fit the constant closed '
-        f"form made (`train_info.closed_form`; Alg. 1: the candidate-row subset reading; the rest "
-        f"are the paper's steps). Made by "
+        f"form made (`train_info.closed_form`; Alg. 1: the candidate-row subset reading); "
+        f'"held-out rows": problems whose state-dependent rows and rank the held-out eq. (10) '
+        f"reading made (`train_info.heldout`); the rest are the paper's steps. Made by "
         f"`python experiments/general.py{cmd}` ({machine()}).",
         "",
         "| case | true rank | ranks (count) | correct | NPPE mean | NPPE median | ambiguous | closed form "
-        "| s / fit |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| held-out rows | s / fit |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, make in cases(args.trials):
         if (args.cases and not any(c in name for c in args.cases)) or any(c in name for c in args.skip):

@@ -51,6 +51,8 @@ def summary(model, x: Any = None, points: int | None = None) -> str:
             chose.append(f"row model {_ROW_MODELS[int(info.choice[0])]}")
         if info.closed_form is not None:
             chose.append(f"closed form {'yes' if bool(info.closed_form[0]) else 'no'}")
+        if info.heldout is not None and bool(info.heldout[0]):
+            chose.append("rows and rank by held-out eq. (10)")
         if info.ambiguous is not None:
             chose.append(f"rank ambiguous {'yes' if bool(info.ambiguous[0]) else 'no'}")
         kinds = ["constant" if int(k) == 0 else "state-dependent" for k in info.row_kind[0, : model.rank]]

@@ -20,6 +20,7 @@ from torch import Tensor
 from .basis import RBFBasis
 from .choices import CENTRES, METHODS, OBJECTIVES, REFINES, check_choice
 from .learn.constant import EXPLAINED_MAX, ConstantFit, ConstantRows
+from .learn.heldout import HeldOutFit, HeldOutRows
 from .learn.parallel import Fit, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
 from .learn.record import LiveSink, Recorder, TrainInfo
@@ -60,6 +61,7 @@ class _Stages:
     refit: JointRefit
     constant: ConstantRows
     subsets: SubsetRows
+    heldout: HeldOutRows
 
 
 class Trainer:
@@ -133,9 +135,15 @@ class Trainer:
             spaces of any dimension. Where it explains the data
             (:meth:`~torch_constraints.learn.constant.ConstantFit.explains`), the paper's fit
             chooses its row model against it and it replaces constant rows (or more rows than
-            it clearly reads); elsewhere the fit is the paper's. An
-            :class:`AmbiguousRankWarning` when the data do not clearly decide the rank (design
-            notes, "Null spaces of any dimension (method='joint')"). With candidate rows
+            it clearly reads); elsewhere the fit is the paper's. Then, where step 1's ``u_ns``
+            is in doubt (a null space of two or more dimensions, a small task motion, or a
+            closed form that reads no task or explains the data only loosely),
+            :class:`~torch_constraints.learn.heldout.HeldOutRows` fits state-dependent rows and
+            the rank by held-out eq. (10) with ``u_ns`` eliminated, and replaces the fit where
+            its reading is clear (``train_info.heldout``; design notes, "State-dependent rows
+            by held-out eq. (10)"). An :class:`AmbiguousRankWarning` when the data do not
+            clearly decide the rank (design notes, "Null spaces of any dimension
+            (method='joint')"). With candidate rows
             (Alg. 1): :class:`~torch_constraints.learn.subsets.SubsetRows` — the fewest
             candidate rows ``T`` whose ``N_T(x) u`` (eq. 3: ``u_ns`` exactly, given the rows) is
             predictable held out; where that reading is clear it replaces the paper's fit
@@ -272,6 +280,7 @@ class Trainer:
             JointRefit(self.centres, self.seed),
             ConstantRows(self.centres, self.seed),
             SubsetRows(self.centres, self.seed),
+            HeldOutRows(self.centres, self.seed),
         )
 
     def fit(
@@ -462,8 +471,31 @@ class Trainer:
         # are constant and some constant reading explains the data (a direction predictable
         # to EXPLAINED_MAX): e.g. a null direction the spectrum cannot tell from a task
         info.ambiguous = cf.ambiguous & (todo | (constant & (cf.rho[:, 0] <= EXPLAINED_MAX)))
+        # state-dependent rows by held-out eq. (10) where the paper's rows stand; and where the
+        # closed form reads no task (a state-dependent task of small motion reads so) or
+        # explains the data only by its clause for null spaces of two or more dimensions (not
+        # to EXPLAINED_MAX): there rows that leave much less unpredictable replace it
+        loose = todo & ((cf.rank == 0) | (cf.null_rho() > EXPLAINED_MAX))
+        held = (~todo | loose) if self._heldout_rows() else torch.zeros_like(todo)
+        hf = (
+            stages.heldout.fit(
+                X,
+                Un,
+                fit.constraint.basis,
+                list(fit.constraint.weights),
+                fit.constraint.active.sum(1),
+                cf.rows,
+                self.groups,
+                S_max,
+                held,
+                loose,
+                torch.where(loose, cf.rank, -1),
+            )
+            if bool(held.any())
+            else None
+        )
         if not bool(todo.any()):
-            return fit
+            return self._take_heldout(fit, hf, held, X, Un, scale)
         cns = NullSpaceComponent(cf.basis, cf.W, scale)
         ns_model = cns if bool(todo.all()) else _where_ns(todo, cns, fit.ns)
         Uc = cf.basis(X) @ cf.W
@@ -477,6 +509,48 @@ class Trainer:
         cost = NullSpaceResidual(Un)(Uc, slice(None)).square().sum((-1, -2))
         info.ns_cost = torch.where(todo, cost, info.ns_cost)
         info.row_kind = row_kind
+        fit = Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
+        return self._take_heldout(fit, hf, held, X, Un, scale)
+
+    def _heldout_rows(self) -> bool:
+        """The held-out reading runs (state-dependent rows are allowed)."""
+        return self.row_model != "constant" and self.constraint_basis != 1
+
+    def _take_heldout(self, fit: Fit, hf: HeldOutFit | None, held: Tensor, X, Un, scale) -> Fit:
+        """``fit`` with the held-out reading's rows, rank and ``u_ns`` where it is clear
+        (:class:`~torch_constraints.learn.heldout.HeldOutRows`); where it is not and the
+        paper's rows stand, the rank is ambiguous."""
+        info = fit.info
+        B, N, Q = Un.shape
+        info.heldout = torch.zeros(B, dtype=torch.bool, device=Un.device)
+        if hf is None:
+            return fit
+        info.heldout_share = hf.E
+        take = hf.tried & hf.clear & (~info.closed_form | hf.varies)
+        info.ambiguous = info.ambiguous | (hf.tried & ~hf.clear & ~info.closed_form)
+        if not bool(take.any()):
+            return fit
+        info.heldout = take
+        info.closed_form = info.closed_form & ~take
+        cmodel = _merge_rows(fit.constraint, hf.weights, hf.rank, take)
+        parts = [
+            NullSpaceComponent(*hf.ns[b], scale[b : b + 1]) if bool(t) else fit.ns.select(slice(b, b + 1))
+            for b, t in enumerate(take.tolist())
+        ]
+        ns_model = NullSpaceComponent.cat(parts)
+        Uh = ns_model.basis(X) @ ns_model.weight.detach()
+        Uns = torch.where(take[:, None, None], Uh, fit.U_ns / scale[:, None, None])
+        n_keep = len(cmodel.weights)
+        row_kind = torch.zeros(B, n_keep, dtype=info.row_kind.dtype, device=Un.device)
+        row_kind[:, : info.row_kind.shape[1]] = info.row_kind
+        row_kind[take] = 1
+        info.row_kind = row_kind
+        if info.choice is not None:
+            info.choice = torch.where(take, torch.full_like(info.choice, int(RowModel.RBF)), info.choice)
+        e10 = _model_eq10(cmodel, X, Uh, Un, info.eq10.shape[1] - 1)
+        info.eq10 = torch.where(take[:, None], e10, info.eq10)
+        cost = NullSpaceResidual(Un)(Uh, slice(None)).square().sum((-1, -2))
+        info.ns_cost = torch.where(take, cost, info.ns_cost)
         return Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
 
     def _fit_subsets(self, stages: _Stages, X, U, Phi, features, M_ns: int, recorder: Recorder) -> Fit:
@@ -584,13 +658,46 @@ def _warn_ambiguous(fit: Fit) -> Fit:
         shown = ", ".join(map(str, idx[:10])) + (", ..." if len(idx) > 10 else "")
         warnings.warn(
             f"the data do not clearly decide the rank of {len(idx)} of {len(amb)} problem(s) "
-            f"({shown}): the predictability spectrum has no clear gap "
-            "(train_info.predictability); the rank returned is the most likely one. More data, "
+            f"({shown}): what the state predicts of the motion has no clear gap by rank "
+            "(train_info.predictability, train_info.heldout_share); the rank returned is the "
+            "most likely one. More data, "
             "or more varied task targets, would decide it.",
             AmbiguousRankWarning,
             stacklevel=4,
         )
     return fit
+
+
+def _merge_rows(cm: ConstraintModel, weights: list[Tensor], rank: Tensor, take: Tensor) -> ConstraintModel:
+    """``cm`` with the rows ``weights`` (``(B, M, R - 1)`` each on ``cm``'s basis) and ``rank``
+    where ``take``."""
+    B = take.shape[0]
+    n_old = len(cm.weights)
+    n = max(n_old, int(torch.where(take, rank, 0).max()))
+    t = take[:, None, None]
+    out = []
+    for s in range(n):
+        new = weights[s] if s < len(weights) else torch.zeros_like(weights[0])
+        old = cm.weights[s].detach() if s < n_old else torch.zeros_like(new)
+        out.append(torch.where(t, new, old).contiguous())
+    active = torch.zeros(B, n, dtype=torch.bool, device=take.device)
+    active[:, :n_old] = cm.active
+    active = torch.where(take[:, None], torch.arange(n, device=take.device)[None] < rank[:, None], active)
+    return ConstraintModel(cm.basis, out, active.contiguous(), cm.row_dim, cm.features)
+
+
+def _model_eq10(cm: ConstraintModel, X: Tensor, Uc: Tensor, Un: Tensor, S_max: int) -> Tensor:
+    """Eq. (10) ``(B, S_max + 1)`` of ``u_ns`` ``Uc`` with the first ``0..S_max`` rows of ``cm``
+    (normalised units; ``nan`` past a problem's rank)."""
+    A = cm.constraint(X)  # (B, N, S, Q), zero past the rank
+    eye = torch.eye(Un.shape[-1], dtype=Un.dtype, device=Un.device)
+    rank = cm.active.sum(1)
+    out = []
+    for s in range(S_max + 1):
+        As = A[:, :, :s]
+        e = eq10(Uc, Un - Uc, eye - As.transpose(-1, -2) @ As)
+        out.append(torch.where(s <= rank, e, torch.full_like(e, math.nan)))
+    return torch.stack(out, 1)
 
 
 def _merge_constant_rows(cm: ConstraintModel, cf: ConstantFit, take: Tensor) -> ConstraintModel:

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import torch_constraints as tc
-from torch_constraints.learn.subsets import SubsetRows, _read, n_subsets
+from torch_constraints.learn.subsets import SubsetRows, n_subsets, read_shares
 from torch_constraints.systems.planar_arm import PlanarArm
 
 DT = torch.float64
@@ -31,7 +31,7 @@ def arm():
     ],
 )
 def test_the_rank_is_the_first_clear_drop(shares, R, rank, clear):
-    r, c = _read(torch.tensor([shares], dtype=DT), R, 3)
+    r, c = read_shares(torch.tensor([shares], dtype=DT), R, 3)
     assert (int(r[0]), bool(c[0])) == (rank, clear)
 
 

@@ -121,11 +121,15 @@ class ConstantFit:
         state-dependent rows could not). A state-dependent constraint has no fixed direction
         free of task motion everywhere: its best constant reading leaves more of the motion
         unpredictable."""
-        Q = self.rho.shape[-1]
-        k = Q - self.rank
-        null = torch.arange(Q, device=self.rho.device)[None] < k[:, None]
-        rho = torch.where(null, torch.nan_to_num(self.rho, nan=math.inf), -math.inf).amax(-1)
+        k = self.rho.shape[-1] - self.rank
+        rho = self.null_rho()
         return (k >= 1) & ((rho <= EXPLAINED_MAX) | ((k >= 2) & ~self.ambiguous & (rho <= TASK_MIN)))
+
+    def null_rho(self) -> Tensor:
+        """``(B,)`` the largest ``rho`` of the null directions (``-inf`` where there are none)."""
+        Q = self.rho.shape[-1]
+        null = torch.arange(Q, device=self.rho.device)[None] < (Q - self.rank)[:, None]
+        return torch.where(null, torch.nan_to_num(self.rho, nan=math.inf), -math.inf).amax(-1)
 
     def projection(self) -> Tensor:
         """``N (B, Q, Q)`` of the chosen rank."""

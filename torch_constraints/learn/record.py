@@ -35,8 +35,11 @@ class TrainInfo:
     spectrum of the constant closed form (:func:`~torch_constraints.learn.constant.predictability_spectrum`;
     ``None`` with candidate rows), ``closed_form (B,)``: the closed form made the fit (it
     explains the data and replaced the paper's rows; with candidate rows: the subset reading
-    of :class:`~torch_constraints.learn.subsets.SubsetRows` did), and ``ambiguous (B,)``: of those, the
-    data do not clearly decide the rank (a warning names these problems)."""
+    of :class:`~torch_constraints.learn.subsets.SubsetRows` did), ``heldout (B,)``: the
+    state-dependent rows and rank of :class:`~torch_constraints.learn.heldout.HeldOutRows`
+    made the fit (held-out eq. 10; ``heldout_share (B, S_max + 1)`` its shares per rank, ``nan``
+    where not computed), and ``ambiguous (B,)``: the data do not clearly decide the rank (a
+    warning names these problems)."""
 
     eq10: Tensor
     ns_cost: Tensor
@@ -51,6 +54,8 @@ class TrainInfo:
     predictability: Tensor | None = None
     ambiguous: Tensor | None = None
     closed_form: Tensor | None = None
+    heldout: Tensor | None = None
+    heldout_share: Tensor | None = None
 
 
 class LiveSink(Protocol):

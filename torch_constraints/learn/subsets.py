@@ -33,7 +33,7 @@ from .constant import EXPLAINED_MAX, TASK_MIN
 from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases, loo_residuals, pick_bases
 from .refine import REFINE_WIDTHS, hat_basis, lstsq_weights
 
-__all__ = ["DROP", "MAX_SUBSETS", "SubsetFit", "SubsetRows", "n_subsets"]
+__all__ = ["DROP", "MAX_SUBSETS", "SubsetFit", "SubsetRows", "n_subsets", "read_shares"]
 
 #: a clear reading: the held-out residual share falls at least this much with the task row
 DROP = 1e-2
@@ -123,7 +123,7 @@ class SubsetRows:
             best_idx.append(cols[i])
         E = torch.stack(E, 1)  # (B, S_max + 1)
         best_idx = torch.stack(best_idx, 1)
-        rank, clear = _read(E, R, Q)
+        rank, clear = read_shares(E, R, Q)
         chosen = best_idx.gather(1, rank[:, None]).squeeze(1)  # (B,) subset index
         basis = pick_bases(cands, pick_T.gather(1, chosen[:, None]).squeeze(1))
         Vc = V.view(B, N, len(subsets), Q)[torch.arange(B, device=Un.device), :, chosen]
@@ -136,7 +136,7 @@ class SubsetRows:
         return SubsetFit(rank, rows, clear, E, basis, W, mask)
 
 
-def _read(E: Tensor, R: int, Q: int) -> tuple[Tensor, Tensor]:
+def read_shares(E: Tensor, R: int, Q: int) -> tuple[Tensor, Tensor]:
     """``(rank, clear)`` from the shares ``E (B, K + 1)``: rank 0 where ``E_0 <=
     EXPLAINED_MAX``, else the first ``k`` whose share drops by :data:`DROP` (from ``E_{k-1}``
     and from ``E_0``). All ``R`` rows (a share of exactly 0 when they span ``Q``) count only
