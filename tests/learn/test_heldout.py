@@ -3,6 +3,8 @@ and the rank by held-out eq. (10), where step 1's u_ns is in doubt (issue 21).""
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
 import torch
 
@@ -90,3 +92,28 @@ def test_no_task_motion_warns_and_keeps_the_paper_fit():
     share = info.heldout_share[0]
     assert not bool((share[1:3] <= 1e-2 * share[:2]).any())  # no clear drop below full rank
     assert torch.equal(joint.projection(tr.X), paper.projection(tr.X))
+
+
+def test_batched_reading_is_each_problems_own():
+    """Problems in one batch get the rows, rank and u_ns they get alone (to rounding: the
+    batched basis evaluation of the joint method's fits already differed by ~4e-11), whether
+    the reading made their fit or was unclear (300 points: seed 3 is, and warns); and the
+    reading is repeatable to the bit."""
+    data = [synthetic.curve_normal(300, seed=s) for s in (3, 4)]
+    X = torch.stack([d.X for d in data])
+    U = torch.stack([d.U for d in data])
+    with pytest.warns(tc.AmbiguousRankWarning):
+        both = tc.learn_constraints(X, U)
+    assert both.train_info.heldout.tolist() == [False, True]
+    again = tc.learn_constraints(X[1:2], U[1:2])
+    for b in range(2):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", tc.AmbiguousRankWarning)
+            alone = tc.learn_constraints(X[b : b + 1], U[b : b + 1])
+        assert alone.ranks.tolist() == [int(both.ranks[b])]
+        Nb = alone.projection(X[b : b + 1])[0]
+        torch.testing.assert_close(Nb, both.projection(X)[b], rtol=0, atol=1e-9)
+        torch.testing.assert_close(
+            alone.null_space_component(X[b : b + 1])[0], both.null_space_component(X)[b], rtol=0, atol=1e-9
+        )
+    assert torch.equal(again.projection(X[1:2]), alone.projection(X[1:2]))

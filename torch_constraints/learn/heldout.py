@@ -161,9 +161,10 @@ class HeldOutRows:
         ns: list = [None] * B
         tried = torch.zeros(B, dtype=torch.bool, device=Un.device)
         Ec = Un.new_full((B, S_max + 1), math.nan)  # E of the constant directions, unpolished
-        beta_c = row_basis(X)
         for b in todo.nonzero().squeeze(1).tolist():
-            r = _Problem(self, X[b], Un[b], beta_c[b], groups)
+            # one problem's features alone: a batched evaluation may round differently
+            beta_c = row_basis.select(slice(b, b + 1))(X[b : b + 1])[0]
+            r = _Problem(self, X[b], Un[b], beta_c, groups)
             given = [start[s][b] for s in range(int(start_rank[b]))]
             const = [_constant_angles(constant_rows[b, s], M_c) for s in range(Q)]
             Eb, Wb = [r.share0()], [[]]
@@ -267,7 +268,9 @@ class _Problem:
             V = V * torch.where(sign == 0, 1.0, sign)
             beta = self.beta_c if anchors is None else self.beta_c[anchors]
             theta = torch.stack([unit_to_angles(V[:, :, s]) for s in range(V.shape[-1])])
-            W = torch.linalg.lstsq(beta.expand(len(theta), -1, -1), theta).solution
+            # gelsd (SVD): the CPU default gelsy gives different bits from call to call
+            driver = "gelsd" if beta.device.type == "cpu" else None
+            W = torch.linalg.lstsq(beta.expand(len(theta), -1, -1), theta, driver=driver).solution
         return list(W)
 
     def share_at(self, weights: list[Tensor]) -> float:
