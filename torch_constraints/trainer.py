@@ -705,18 +705,8 @@ def _merge_constant_rows(cm: ConstraintModel, cf: ConstantFit, take: Tensor) -> 
     one) and rank where ``take``."""
     B, Q, _ = cf.rows.shape
     M = cm.basis.num_basis if cm.basis is not None else 1
-    n_old = len(cm.weights)
-    n = max(n_old, int(torch.where(take, cf.rank, 0).max()))
-    t = take[:, None, None]
-    weights = []
-    for s in range(n):
-        new = unit_to_angles(cf.rows[:, s])[:, None, :].expand(B, M, Q - 1)
-        old = cm.weights[s].detach() if s < n_old else torch.zeros_like(new)
-        weights.append(torch.where(t, new, old).contiguous())
-    active = torch.zeros(B, n, dtype=torch.bool, device=take.device)
-    active[:, :n_old] = cm.active
-    active = torch.where(take[:, None], torch.arange(n, device=take.device)[None] < cf.rank[:, None], active)
-    return ConstraintModel(cm.basis, weights, active.contiguous(), cm.row_dim, cm.features)
+    weights = [unit_to_angles(cf.rows[:, s])[:, None, :].expand(B, M, Q - 1) for s in range(Q)]
+    return _merge_rows(cm, weights, cf.rank, take)
 
 
 def _closed_form_eq10(cf: ConstantFit, Uc: Tensor, Un: Tensor, S_max: int) -> Tensor:
