@@ -494,8 +494,13 @@ class Trainer:
             if bool(held.any())
             else None
         )
+        # constant rows of more task dimensions than the closed form reads, where it explains
+        # nothing: its reading only loses null directions to a poor regression, so no constant
+        # reading supports that rank (a rank the closed form reads stands: Table II's (x, z)
+        # keeps constant rows at it)
+        unsupported = constant & ~use & (fit.constraint.active.sum(1) > cf.rank)
         if not bool(todo.any()):
-            return self._take_heldout(fit, hf, held, X, Un, scale)
+            return _flag_unsupported(self._take_heldout(fit, hf, held, X, Un, scale), unsupported)
         cns = NullSpaceComponent(cf.basis, cf.W, scale)
         ns_model = cns if bool(todo.all()) else _where_ns(todo, cns, fit.ns)
         Uc = cf.basis(X) @ cf.W
@@ -510,7 +515,7 @@ class Trainer:
         info.ns_cost = torch.where(todo, cost, info.ns_cost)
         info.row_kind = row_kind
         fit = Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
-        return self._take_heldout(fit, hf, held, X, Un, scale)
+        return _flag_unsupported(self._take_heldout(fit, hf, held, X, Un, scale), unsupported)
 
     def _heldout_rows(self) -> bool:
         """The held-out reading runs (state-dependent rows are allowed)."""
@@ -648,6 +653,14 @@ def _held_out_eq10(cf: ConstantFit, X: Tensor, Un: Tensor, tr: Tensor, va: Tenso
     W = lstsq_weights(hat_basis(cf.basis(X[:, tr])), Un[:, tr] @ Np)
     Uc = cf.basis(X[:, va]) @ W
     return eq10(Uc, Un[:, va] - Uc, Np[:, None])
+
+
+def _flag_unsupported(fit: Fit, unsupported: Tensor) -> Fit:
+    """``fit`` with its rank ambiguous where ``unsupported`` and the held-out reading did not
+    replace the rows."""
+    info = fit.info
+    info.ambiguous = info.ambiguous | (unsupported & ~info.heldout)
+    return fit
 
 
 def _warn_ambiguous(fit: Fit) -> Fit:

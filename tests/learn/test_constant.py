@@ -178,3 +178,18 @@ def test_actions_in_fewer_directions_than_q(dtype):
     U = torch.tensor([[1.0, -0.4], [-0.5, 0.2]], dtype=torch.float64)
     m = tc.learn_constraints(X, U, dtype=dtype, ns_basis=1, constraint_basis=2)
     assert m.rank in (0, 1, 2) and bool(torch.isfinite(m.projection(X)).all())
+
+
+def test_constant_rows_no_constant_reading_supports_warn():
+    """A rank-1 constraint in 3-D, nonlinear π, 60 short roll-outs (general.md's trial 1): the
+    null motion of even the true constraint is not predictable from the other roll-outs, so the
+    closed form explains nothing and the paper's fit keeps constant rows of a wrong rank; that
+    rank is flagged, not returned silently."""
+    kw = dict(policy="nonlinear", per="trajectory", system_seed=1)
+    tr = synthetic.constant_constraint(3, 1, 600, seed=1, **kw)
+    with pytest.warns(tc.AmbiguousRankWarning, match="do not clearly decide the rank"):
+        m = tc.learn_constraints(tr.X, tr.U, groups=tr.traj)
+    info = m.train_info
+    assert m.rank != 1  # the data do not decide it: without the flag this would pass silently
+    assert bool(info.ambiguous[0]) and not bool(info.closed_form[0]) and not bool(info.heldout[0])
+    assert bool((info.row_kind == 0).all())
