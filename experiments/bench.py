@@ -128,6 +128,107 @@ def scaling(sizes, device=None) -> list[dict]:
     return out
 
 
+def seven_dof_child(n: int) -> dict:
+    """Issue 22's 7-DoF scale: ``P = Q = 7``, a constant rank-3 constraint, ``n`` points,
+    ``ns_basis=200``, library defaults otherwise; run in its own process by :func:`seven_dof`."""
+    from torch_constraints.systems import synthetic
+
+    warm_up()
+    d = synthetic.constant_constraint(7, 3, n, seed=0)
+    rss0 = _rss_gb()
+    with Timer() as t:
+        m = tc.learn_constraints(d.X, d.U, ns_basis=200)
+    e = float(tc.nppe(d.N, m.projection(d.X), d.pi, d.U))
+    return {
+        "n": n,
+        "learn_s": t.seconds,
+        "rank": m.rank,
+        "nppe": e,
+        "rss_data_gb": rss0,
+        "rss_peak_gb": _rss_gb(),
+    }
+
+
+def seven_dof(sizes=(2_000, 20_000)) -> list[dict]:
+    out = []
+    for n in sizes:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--seven-dof-child", str(int(n))]
+        cmd += ["--threads", str(torch.get_num_threads())]
+        res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        r = json.loads(res.stdout.strip().splitlines()[-1])
+        print(
+            f"7-DoF N={n}: {r['learn_s']:.2f} s, peak RSS {r['rss_peak_gb']:.2f} GB, rank {r['rank']}",
+            flush=True,
+        )
+        out.append(r)
+    return out
+
+
+def one_thread_problem(n: int, repeats: int = 10) -> float:
+    """Median seconds of one limit-cycle problem of ``n`` points with one torch thread."""
+    d = toy.generate("limit_cycle", n, trials=repeats, seed=5)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        times = []
+        for i in range(repeats):
+            with Timer() as t:
+                tc.learn_constraints(d.X[i], d.U[i])
+            times.append(t.seconds)
+    finally:
+        torch.set_num_threads(threads)
+    return statistics.median(times)
+
+
+def ar10_trial() -> tuple[float, int]:
+    """Seconds and rank of one AR10 trial (``experiments/ar10.py``'s data and defaults)."""
+    from _common import AR10_DEFAULT, AR10_N_STEPS, AR10_N_TRAJ
+
+    from torch_constraints.systems.ar10 import AR10Hand
+
+    d = AR10Hand().generate_many([0], AR10_N_TRAJ, AR10_N_STEPS)[0]
+    with Timer() as t:
+        m = tc.learn_constraints(d.X, d.U, groups=d.traj, **AR10_DEFAULT)
+    return t.seconds, m.rank
+
+
+def targets(skip_table2: bool) -> list[str]:
+    """Issue 22's speed targets, measured; Markdown lines."""
+    rows = ["| measurement | value | target |", "|---|---|---|"]
+    X1, U1 = table1_batch()
+    rows.append(f"| Table I, 150 trials in one call (best of 2) | {table1_one_call():.2f} s | ≤ 1.0 s |")
+    for n, target in ((150, "≤ 20 ms"), (2000, "≤ 50 ms")):
+        sec = one_thread_problem(n)
+        print(f"one limit-cycle problem N={n}, 1 thread: {sec * 1e3:.1f} ms", flush=True)
+        rows.append(
+            f"| one limit-cycle problem, N = {n}, one thread (median of 10) | {sec * 1e3:.1f} ms | {target} |"
+        )
+    sec, rank = ar10_trial()
+    print(f"AR10 trial: {sec:.1f} s, rank {rank}", flush=True)
+    rows.append(f"| AR10 trial, defaults (`ar10.py`'s data; rank {rank}) | {sec:.1f} s | ≤ 10 s |")
+    if not skip_table2:
+        t2 = table2_trial()
+        print(f"Table II trial (x, z): {t2}", flush=True)
+        rows.append(
+            f"| Table II trial (x, z): step 1 shared + learn a + learn λ | "
+            f"{t2['step1'] + t2['a'] + t2['λ']:.1f} s (step 1 {t2['step1']:.1f}, a {t2['a']:.1f}, "
+            f"λ {t2['λ']:.1f}) | ≤ 4 s |"
+        )
+    sev = seven_dof()
+    for r in sev:
+        rows.append(
+            f"| 7-DoF scale, N = {r['n']}, 200 RBFs, rank-3 constant (rank {r['rank']}, "
+            f"NPPE {r['nppe']:.2g}) "
+            f"| {r['learn_s']:.1f} s, peak RSS {r['rss_peak_gb']:.2f} GB | ≤ 60 s, ≤ 4 GB at 2·10⁴ |"
+        )
+    if len(sev) == 2:
+        rows.append(
+            f"| 7-DoF cost ratio N = 2·10⁴ / 2·10³ | {sev[1]['learn_s'] / sev[0]['learn_s']:.1f} "
+            "| ≤ 10 (linear) |"
+        )
+    return rows
+
+
 def table1_batch() -> tuple[torch.Tensor, torch.Tensor]:
     """Table I's 150 training sets (the three policies' 50 trials) as one batch ``X, U``."""
     ds = [toy.generate(p, 150, trials=50, seed=toy.POLICIES.index(p)) for p in toy.POLICIES]
@@ -201,12 +302,28 @@ def main(argv=None) -> None:
     ap.add_argument("--device", default=None, help="e.g. cuda (default: the CPU)")
     ap.add_argument("--sizes", type=float, nargs="*", default=[1e3, 1e4, 1e5, 1e6])
     ap.add_argument("--skip-table2", action="store_true")
-    ap.add_argument("--out", default="bench.md")
+    ap.add_argument(
+        "--out", default=None, help="results file (default bench.md; bench_targets.md with --targets-only)"
+    )
     ap.add_argument("--baseline", default=None, help="another checkout to time Table I against")
     ap.add_argument("--rounds", type=int, default=3, help="alternating runs per code with --baseline")
     ap.add_argument("--scale-child", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--table1-child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--seven-dof-child", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--targets-only", action="store_true", help="only issue 22's targets")
     args = parse_args(ap, argv, threads=2)
+    if args.seven_dof_child is not None:
+        print(json.dumps(seven_dof_child(args.seven_dof_child)))
+        return
+    if args.targets_only:
+        warm_up()
+        rows = targets(args.skip_table2)
+        write(
+            args.out or "bench_targets.md",
+            f"# Speed targets (issue 22)\n\nOn {machine()}. Made by "
+            "`python experiments/bench.py --targets-only`.\n\n" + "\n".join(rows) + "\n",
+        )
+        return
     if args.scale_child is not None:
         print(json.dumps(scale_child(args.scale_child, args.device)))
         return
@@ -330,6 +447,17 @@ both see the same machine state.
 
 {chr(10).join(base_lines)}
 """
+    target_lines = targets(args.skip_table2) if dev is None else []
+    target_text = ""
+    if target_lines:
+        target_text = f"""
+## Speed targets (issue 22)
+
+Library defaults; the 7-DoF runs each in a fresh process (peak RSS of that process, data
+included).
+
+{chr(10).join(target_lines)}
+"""
     where = machine() if dev is None else f"{machine()}, device {dev} ({torch.cuda.get_device_name()})"
     text = f"""# Benchmarks
 
@@ -357,7 +485,7 @@ centres="kmeans", groups=traj)` otherwise defaults (16 RBFs both steps; above `s
 all points). Each N in a fresh process; peak RSS of that process (data included). {ratio}
 
 {chr(10).join(slines)}
-{base_text}"""
+{target_text}{base_text}"""
     probe1 = machine_probe()
     text += (
         "\nMachine probe (`machine_probe`, library-independent: float64 GFLOP/s of step-1-sized "
@@ -365,7 +493,7 @@ all points). Each N in a fresh process; peak RSS of that process (data included)
         f"{probe0[0]:.1f} GFLOP/s, {probe0[1]:.1f} µs before the runs; "
         f"{probe1[0]:.1f} GFLOP/s, {probe1[1]:.1f} µs after.\n"
     )
-    write(args.out, text)
+    write(args.out or "bench.md", text)
 
 
 if __name__ == "__main__":

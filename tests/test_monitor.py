@@ -102,7 +102,7 @@ def test_solves_on_some_problems_are_logged_under_those_problems(tmp_path):
     assert refine == {"problem0"} and retry == {"problem1"}
     # above select_points the kept rows are polished on all points: problem 0 only
     models = tc.learn_constraints(
-        d.X, U, log_dir=tmp_path, run_name="polish", row_model="constant", select_points=60
+        d.X, U, log_dir=tmp_path, run_name="polish", row_model="constant", select_points=60, method="paper"
     )
     assert models.ranks.tolist() == [1, 0]
     scalars = set(events(models.run_dir).Tags()["scalars"])

@@ -21,7 +21,7 @@ from .basis import RBFBasis
 from .choices import CENTRES, METHODS, OBJECTIVES, REFINES, check_choice
 from .learn.constant import EXPLAINED_MAX, ConstantFit, ConstantRows
 from .learn.heldout import HeldOutFit, HeldOutRows
-from .learn.parallel import Fit, n_workers, run_split
+from .learn.parallel import Fit, join_fits, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
 from .learn.record import LiveSink, Recorder, TrainInfo
 from .learn.refine import JointRefit, hat_basis, lstsq_weights
@@ -434,7 +434,9 @@ class Trainer:
         """:meth:`fit` of ``method="joint"`` for one part of the batch. First the closed form
         (:class:`~torch_constraints.learn.constant.ConstantRows`: a constant constraint,
         ``u_ns`` and the rank jointly, the rank read off the predictability spectrum). Where it
-        explains the data (:meth:`~torch_constraints.learn.constant.ConstantFit.explains`), the
+        is exact (:meth:`~torch_constraints.learn.constant.ConstantFit.exact`) it is the fit and
+        the paper's steps do not run. Where it otherwise explains the data
+        (:meth:`~torch_constraints.learn.constant.ConstantFit.explains`), the
         paper's fit chooses its row model against it, and the closed form replaces the fit if
         the kept rows are all constant (rank 0 included) or more than its clear reading. Where
         it does not, the fit is the paper's. Why: eq. (6) determines ``u_ns`` only for a
@@ -451,7 +453,57 @@ class Trainer:
             fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, recorder)
             fit.info.method = "joint"
             return fit
-        cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub)
+        cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub, progress=recorder.progress)
+        exact = cf.exact()
+        if not bool(exact.any()):
+            return self._fit_joint_paper(stages, X, U, features, M_ns, recorder, cf)
+        e, r = exact.nonzero().squeeze(1), (~exact).nonzero().squeeze(1)
+        fe = self._closed_form_fit(X[e], Un[e], scale[e], cf.select(e), features, M_ns, S_max)
+        if r.numel() == 0:
+            return fe
+        live = None if recorder.live is None else recorder.live.part(r)
+        fr = self._fit_joint_paper(
+            stages, X[r], U[r], features, M_ns, Recorder(len(r), recorder.progress, live=live), cf.select(r)
+        )
+        return _reorder(join_fits([fe, fr]), torch.cat([e, r]))
+
+    def _closed_form_fit(self, X, Un, scale, cf: ConstantFit, features, M_ns: int, S_max: int) -> Fit:
+        """The fit of problems whose closed form is exact (:meth:`ConstantFit.exact`): its
+        rows, rank and ``u_ns``, the rows on the row basis the paper's fit would use."""
+        B, N, Q = Un.shape
+        sub = selection_points(N, self.select_points, self.seed, self.groups, Un.device)
+        M_c, basis_c = self._row_basis(X, sub)
+        empty = ConstraintModel(
+            basis_c, [], torch.zeros(B, 0, dtype=torch.bool, device=Un.device), Q, features
+        )
+        cmodel = _merge_constant_rows(empty, cf, torch.ones(B, dtype=torch.bool, device=Un.device))
+        Uc = cf.basis(X) @ cf.W
+        zeros = Un.new_zeros(B)
+        info = TrainInfo(
+            _closed_form_eq10(cf, Uc, Un, S_max),
+            NullSpaceResidual(Un)(Uc, slice(None)).square().sum((-1, -2)),
+            M_ns,
+            M_c,
+            torch.zeros(B, len(cmodel.weights), dtype=torch.long, device=Un.device),
+            [],
+            torch.full((B,), int(RowModel.CONSTANT), dtype=torch.long, device=Un.device),
+            zeros,
+            method="joint",
+            predictability=cf.rho,
+            ambiguous=cf.ambiguous.clone(),
+            closed_form=torch.ones(B, dtype=torch.bool, device=Un.device),
+            heldout=torch.zeros(B, dtype=torch.bool, device=Un.device),
+        )
+        return Fit(NullSpaceComponent(cf.basis, cf.W, scale), cmodel, Uc * scale[:, None, None], info)
+
+    def _fit_joint_paper(self, stages: _Stages, X, U, features, M_ns: int, recorder: Recorder, cf) -> Fit:
+        """:meth:`_fit_joint` where the closed form ``cf`` is not exact: the paper's fit, then
+        the closed form or the held-out reading where they explain the data better."""
+        B, N, Q = U.shape
+        Un, scale = normalise(U)
+        sub = selection_points(N, self.select_points, self.seed, self.groups, U.device)
+        S_max = self._max_rank(Q, Q)
+        Phi, U_ns = None, None
         use = cf.explains()
         reference = None
         if self.row_model == "auto" and self.constraint_basis != 1 and bool(use.any()):
@@ -653,6 +705,33 @@ def _held_out_eq10(cf: ConstantFit, X: Tensor, Un: Tensor, tr: Tensor, va: Tenso
     W = lstsq_weights(hat_basis(cf.basis(X[:, tr])), Un[:, tr] @ Np)
     Uc = cf.basis(X[:, va]) @ W
     return eq10(Uc, Un[:, va] - Uc, Np[:, None])
+
+
+def _reorder(fit: Fit, order: Tensor) -> Fit:
+    """``fit``, whose problem ``i`` is problem ``order[i]`` of the batch, in batch order."""
+    inv = torch.argsort(order)
+    info = fit.info
+    fields = {
+        name: getattr(info, name)[inv]
+        for name in (
+            "eq10",
+            "ns_cost",
+            "row_kind",
+            "choice",
+            "row_ridge",
+            "refined",
+            "predictability",
+            "ambiguous",
+            "closed_form",
+            "heldout",
+            "heldout_share",
+        )
+        if getattr(info, name) is not None
+    }
+    log = [(tag, h[:, inv.to(h.device)]) for tag, h in info.log]
+    return Fit(
+        fit.ns.select(inv), fit.constraint.select(inv), fit.U_ns[inv], replace(info, log=log, **fields)
+    )
 
 
 def _flag_unsupported(fit: Fit, unsupported: Tensor) -> Fit:

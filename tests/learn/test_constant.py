@@ -12,6 +12,7 @@ import torch
 
 import torch_constraints as tc
 from torch_constraints.learn.constant import NULL_MAX, RHO_FLOOR, TASK_MIN, null_dimension
+from torch_constraints.learn.rows import RowModel
 from torch_constraints.metrics import nppe
 from torch_constraints.systems import synthetic, toy
 
@@ -193,3 +194,26 @@ def test_constant_rows_no_constant_reading_supports_warn():
     assert m.rank != 1  # the data do not decide it: without the flag this would pass silently
     assert bool(info.ambiguous[0]) and not bool(info.closed_form[0]) and not bool(info.heldout[0])
     assert bool((info.row_kind == 0).all())
+
+
+def test_exact_closed_form_skips_the_papers_steps_in_a_mixed_batch():
+    """A batch of a constant constraint (Table I's toy: the closed form is exact) and a
+    state-dependent one (it is not): the first is the closed form with no step-1 solve, the
+    second the paper's fit, each as it is alone (to rounding), in batch order."""
+    a = toy.generate("limit_cycle", 150, trials=1, seed=2)
+    b = toy.generate("limit_cycle", 150, trials=1, seed=2, constraint="state_dependent")
+    X, U = torch.cat([b.X, a.X]), torch.cat([b.U, a.U])  # the exact problem second
+    both = tc.learn_constraints(X, U)
+    info = both.train_info
+    assert info.closed_form.tolist() == [False, True]
+    assert info.choice[1] == int(RowModel.CONSTANT)
+    alone_a = tc.learn_constraints(a.X, a.U)
+    assert alone_a.train_info.log == []  # no step-1 (or row) solve ran
+    alone_b = tc.learn_constraints(b.X, b.U)
+    assert both.ranks.tolist() == alone_b.ranks.tolist() + alone_a.ranks.tolist() == [1, 1]
+    # to rounding: a batch of one takes torch's single-matrix kernels
+    torch.testing.assert_close(both.projection(X)[1], alone_a.projection(a.X)[0], rtol=0, atol=1e-12)
+    torch.testing.assert_close(both.projection(X)[0], alone_b.projection(b.X)[0], rtol=0, atol=1e-9)
+    for tag, hist in info.log:  # the paper's histories: nan for the exact problem
+        assert hist.shape[1] == 2 and bool(hist[:, 1].isnan().all()), tag
+    assert float(nppe(a.N, both.projection(X)[1:], a.pi, a.U)) < 1e-10

@@ -139,3 +139,19 @@ def test_ctrl_c_stops_the_worker_threads(tmp_path):
     assert "terminate called" not in r.stderr
     seconds = float(r.stdout.split("interrupted after ")[1].split(" s")[0])
     assert seconds < 6  # signalled at 1.5 s: stopped at the next iteration, not at the end of the fit
+
+
+def test_split_batch_keeps_the_heldout_record():
+    """``train_info.heldout`` and ``heldout_share`` of a batch split over threads are those of
+    one batched solve (the join dropped them once: ``None`` for split batches)."""
+    from torch_constraints.systems import synthetic
+
+    data = [synthetic.curve_normal(300, seed=s) for s in (4, 5)]
+    X = torch.stack([d.X for d in data])
+    U = torch.stack([d.U for d in data])
+    one = tc.learn_constraints(X, U, workers=1)
+    two = tc.learn_constraints(X, U, workers=2)
+    assert one.train_info.heldout.tolist() == two.train_info.heldout.tolist() == [True, True]
+    torch.testing.assert_close(
+        two.train_info.heldout_share, one.train_info.heldout_share, rtol=0, atol=1e-9, equal_nan=True
+    )

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from .._cancel import checkpoint
+from .._progress import bar
 from ..basis import RBFBasis
 from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases, loo_residuals, pick_bases
 from .refine import REFINE_WIDTHS, hat_basis, lstsq_weights
@@ -125,6 +126,25 @@ class ConstantFit:
         rho = self.null_rho()
         return (k >= 1) & ((rho <= EXPLAINED_MAX) | ((k >= 2) & ~self.ambiguous & (rho <= TASK_MIN)))
 
+    def exact(self) -> Tensor:
+        """``(B,)``: a clear reading of one or more task rows whose null directions the state
+        predicts to within ``EXPLAINED_MAX``. There the closed form is the fit, and the paper's
+        steps are not run (they only decided whether state-dependent rows were wanted, and on
+        every such problem measured they were not; design notes, "Exact closed forms skip
+        the paper's steps")."""
+        return self.explains() & ~self.ambiguous & (self.rank >= 1) & (self.null_rho() <= EXPLAINED_MAX)
+
+    def select(self, idx: Tensor) -> ConstantFit:
+        """The problems ``idx`` of the batch."""
+        return ConstantFit(
+            self.rank[idx],
+            self.rows[idx],
+            self.basis.select(idx),
+            self.W[idx],
+            self.rho[idx],
+            self.ambiguous[idx],
+        )
+
     def null_rho(self) -> Tensor:
         """``(B,)`` the largest ``rho`` of the null directions (``-inf`` where there are none)."""
         Q = self.rho.shape[-1]
@@ -162,13 +182,19 @@ class ConstantRows:
         S_max: int,
         min_rank: int = 0,
         sub: Tensor | None = None,
+        progress: bool = False,
     ) -> ConstantFit:
         """Fit ``X (B, N, P)``, normalised ``Un (B, N, Q)`` (``groups``: the points' labels, held
         out together), rank between ``min_rank`` and ``S_max``. With ``sub`` the rank, rows and
         basis are chosen on those points, and ``u_ns``'s weights fitted on all."""
         if sub is not None:
             fit = self.fit(
-                X[:, sub], Un[:, sub], None if groups is None else groups[sub.cpu()], S_max, min_rank
+                X[:, sub],
+                Un[:, sub],
+                None if groups is None else groups[sub.cpu()],
+                S_max,
+                min_rank,
+                progress=progress,
             )
             W = lstsq_weights(hat_basis(fit.basis(X)), Un @ fit.projection())
             return replace(fit, W=W)
@@ -178,7 +204,8 @@ class ConstantRows:
         sizes = sizes or (max(1, min(N // 3, 16)),)
         cands, Cs, ks, gaps, ambs = [], [], [], [], []
         G = Un.transpose(1, 2) @ Un
-        for cand, beta in candidate_bases(X, sizes, self.centres, self.seed, REFINE_WIDTHS):
+        cand_iter = candidate_bases(X, sizes, self.centres, self.seed, REFINE_WIDTHS)
+        for cand, beta in bar(cand_iter, desc="closed form (candidate bases)") if progress else cand_iter:
             checkpoint()  # a split batch's worker stops here when interrupted
             R = loo_residuals(beta, Un, groups)
             C = R.transpose(1, 2) @ R

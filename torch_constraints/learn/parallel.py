@@ -160,14 +160,15 @@ def join_fits(fits: Sequence[Fit]) -> Fit:
     S = len(cm.weights)
     infos = [f.info for f in fits]
     i0 = infos[0]
-    cat = lambda name: None if getattr(i0, name) is None else torch.cat([getattr(i, name) for i in infos])  # noqa: E731
+    sizes = [f.constraint.active.shape[0] for f in fits]
+    cat = lambda name: _cat_field([getattr(i, name) for i in infos], sizes)  # noqa: E731
     info = TrainInfo(
         cat("eq10"),
         cat("ns_cost"),
         i0.ns_basis,
         i0.constraint_basis,
         torch.cat([pad_rows(i.row_kind, S) for i in infos]),
-        merge_logs([i.log for i in infos], [f.constraint.active.shape[0] for f in fits]),
+        merge_logs([i.log for i in infos], sizes),
         cat("choice"),
         cat("row_ridge"),
         cat("refined"),
@@ -175,5 +176,22 @@ def join_fits(fits: Sequence[Fit]) -> Fit:
         cat("predictability"),
         cat("ambiguous"),
         cat("closed_form"),
+        cat("heldout"),
+        cat("heldout_share"),
     )
     return Fit(ns, cm, torch.cat([f.U_ns for f in fits]), info)
+
+
+def _cat_field(parts: Sequence[Tensor | None], sizes: Sequence[int]) -> Tensor | None:
+    """A per-problem field of the parts joined; parts without it get ``False``, ``0`` or
+    ``nan`` (``None`` where no part has it)."""
+    like = next((p for p in parts if p is not None), None)
+    if like is None:
+        return None
+    fill = False if like.dtype == torch.bool else (0 if not like.is_floating_point() else math.nan)
+    return torch.cat(
+        [
+            p if p is not None else like.new_full((b, *like.shape[1:]), fill)
+            for p, b in zip(parts, sizes, strict=True)
+        ]
+    )
