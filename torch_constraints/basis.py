@@ -38,8 +38,9 @@ def length_unit(length: Tensor) -> Tensor:
 
 def normalised_gaussians(d2: Tensor, width: Tensor, unit: Tensor) -> Tensor:
     """``beta (B, N, M)`` from squared distances ``d2`` measured in ``unit (B, 1, 1)`` and widths
-    ``(B,)``: a softmax, so no underflow far from every centre."""
-    return torch.softmax(-d2 / (2 * (width[:, None, None] / unit) ** 2), dim=-1)
+    ``(B,)`` (or ``(W, B)``: ``beta (W, B, N, M)``, one per width): a softmax, so no underflow far
+    from every centre."""
+    return torch.softmax(-d2 / (2 * (width[..., None, None] / unit) ** 2), dim=-1)
 
 
 def grid_centres(X: Tensor, M: int, cells: bool = False) -> Tensor:

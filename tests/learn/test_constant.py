@@ -217,3 +217,27 @@ def test_exact_closed_form_skips_the_papers_steps_in_a_mixed_batch():
     for tag, hist in info.log:  # the paper's histories: nan for the exact problem
         assert hist.shape[1] == 2 and bool(hist[:, 1].isnan().all()), tag
     assert float(nppe(a.N, both.projection(X)[1:], a.pi, a.U)) < 1e-10
+
+
+@pytest.mark.parametrize("max_bytes", [0, 40_000, 2**30])
+def test_width_groups_are_the_single_widths_to_the_bit(max_bytes):
+    """``candidate_groups`` (widths of a placement batched, as the closed form reads them)
+    gives the bases and features of ``candidate_bases`` one width at a time, to the bit, and
+    the leave-one-out residuals of a group are each width's (one, some or all widths a group)."""
+    from torch_constraints.learn.predict import candidate_bases, candidate_groups, loo_residuals
+    from torch_constraints.learn.refine import REFINE_WIDTHS
+    from torch_constraints.learn.step1 import normalise
+
+    tr = toy.generate("sinusoidal", 150, trials=3, seed=2)
+    Un = normalise(tr.U)[0]
+    single = list(candidate_bases(tr.X, (16, 36), "auto", 0, REFINE_WIDTHS))
+    grouped = [
+        (c, b, loo_residuals(betas.flatten(0, 1), Un.repeat(len(cs), 1, 1), None).view(len(cs), *Un.shape)[i])
+        for cs, betas in candidate_groups(tr.X, (16, 36), "auto", 0, REFINE_WIDTHS, max_bytes)
+        for i, (c, b) in enumerate(zip(cs, betas, strict=True))
+    ]
+    assert len(grouped) == len(single) == 2 * 2 * len(REFINE_WIDTHS)  # sizes x placements x widths
+    for (c1, b1), (c2, b2, r2) in zip(single, grouped, strict=True):
+        assert torch.equal(c1.width, c2.width) and torch.equal(c1.centres, c2.centres)
+        assert torch.equal(b1, b2)
+        assert torch.equal(loo_residuals(b1, Un, None), r2)

@@ -27,7 +27,7 @@ from torch import Tensor
 from .._cancel import checkpoint
 from .._progress import bar
 from ..basis import RBFBasis
-from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases, loo_residuals, pick_bases
+from .predict import GRID_SIZES, KMEANS_SIZES, candidate_groups, loo_residuals, pick_bases
 from .refine import REFINE_WIDTHS, hat_basis, lstsq_weights
 
 __all__ = ["ConstantFit", "ConstantRows", "predictability_spectrum", "null_dimension", "EXPLAINED_MAX"]
@@ -204,17 +204,22 @@ class ConstantRows:
         sizes = sizes or (max(1, min(N // 3, 16)),)
         cands, Cs, ks, gaps, ambs = [], [], [], [], []
         G = Un.transpose(1, 2) @ Un
-        cand_iter = candidate_bases(X, sizes, self.centres, self.seed, REFINE_WIDTHS)
-        for cand, beta in bar(cand_iter, desc="closed form (candidate bases)") if progress else cand_iter:
+        # the widths of a placement as one batch of W * B problems: the same values as one
+        # width at a time, in a tenth of the calls
+        groups_iter = candidate_groups(X, sizes, self.centres, self.seed, REFINE_WIDTHS)
+        for group, betas in (
+            bar(groups_iter, desc="closed form (candidate bases)") if progress else groups_iter
+        ):
             checkpoint()  # a split batch's worker stops here when interrupted
-            R = loo_residuals(beta, Un, groups)
+            W = len(group)
+            R = loo_residuals(betas.flatten(0, 1), Un.repeat(W, 1, 1), groups)
             C = R.transpose(1, 2) @ R
-            k_c, gap_c, amb_c = null_dimension(_pencil(C, G)[0])
-            cands.append(cand)
-            Cs.append(C)
-            ks.append(k_c)
-            gaps.append(gap_c)
-            ambs.append(amb_c)
+            k_c, gap_c, amb_c = null_dimension(_pencil(C, G.repeat(W, 1, 1))[0])
+            cands.extend(group)
+            Cs.extend(C.unflatten(0, (W, B)).unbind(0))
+            ks.extend(k_c.view(W, B).unbind(0))
+            gaps.extend(gap_c.view(W, B).unbind(0))
+            ambs.extend(amb_c.view(W, B).unbind(0))
         # the null space: the most directions that some regression clearly predicts (held out,
         # a task direction is hardly predictable, so a poor regression can only lose null
         # directions; an ambiguous reading counts only where no reading is clear, since a
@@ -229,9 +234,7 @@ class ConstantRows:
         k = k.clamp(min=Q - S_max, max=Q - min_rank)
         # the model's basis at that rank: the lowest held-out eq. (10), the k smallest eigenvalues
         low = torch.arange(Q, device=Un.device)[None] < k[:, None]  # (B, Q)
-        scores = torch.nan_to_num(
-            torch.stack([(torch.linalg.eigvalsh(C) * low).sum(-1) for C in Cs]), nan=math.inf
-        )
+        scores = torch.nan_to_num((torch.linalg.eigvalsh(torch.stack(Cs)) * low).sum(-1), nan=math.inf)
         pick = scores.argmin(0)
         basis = pick_bases(cands, pick)
         beta = basis(X)

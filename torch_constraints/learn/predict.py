@@ -20,12 +20,15 @@ from torch import Tensor
 from .._cancel import checkpoint
 from ..basis import RBFBasis, length_unit, normalised_gaussians
 
-__all__ = ["loo_residuals", "candidate_bases", "pick_bases", "GRID_SIZES", "KMEANS_SIZES"]
+__all__ = ["loo_residuals", "candidate_bases", "candidate_groups", "pick_bases", "GRID_SIZES", "KMEANS_SIZES"]
 
 #: candidate basis sizes: grids for P <= 2 (cells and edge-to-edge), k-means otherwise; sizes
 #: above a third of the points are skipped
 GRID_SIZES = (16, 36, 64, 100)
 KMEANS_SIZES = (20, 50, 100, 200)
+#: :func:`candidate_groups`: the features of one group of widths stay below this (cache-sized:
+#: Table I's 150-problem call was slower with all 14 widths of a placement at once)
+GROUP_BYTES = 2 * 2**20
 
 
 def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
@@ -62,17 +65,43 @@ def candidate_bases(
     """``(basis, beta at X)`` for every size, placement and width factor: for ``P <= 2`` and a
     size ``k**P`` the grid and the grid of cell midpoints (unless ``centres="kmeans"``), else
     ``centres`` (``"auto"``: k-means). One distance matrix per placement: widths rescale it."""
+    for cands, betas in candidate_groups(X, sizes, centres, seed, widths, max_bytes=0):
+        yield cands[0], betas[0]
+
+
+def candidate_groups(
+    X: Tensor,
+    sizes: tuple[int, ...],
+    centres: str,
+    seed: int,
+    widths: tuple[float, ...],
+    max_bytes: int = GROUP_BYTES,
+) -> Iterator[tuple[list[RBFBasis], Tensor]]:
+    """:func:`candidate_bases` in groups of widths of one placement: ``(bases, beta (W, B, N, M))``,
+    as many widths at a time as fit in ``max_bytes`` (at least one), in the same order. The
+    same values to the bit as one width at a time; the caller batches its work over them."""
     P = X.shape[-1]
+    B, N = X.shape[:2]
     for M in sizes:
         grid = P <= 2 and round(M ** (1.0 / P)) ** P == M and centres != "kmeans"
         for c in ("grid", "cells") if grid else (centres,):
             base = RBFBasis.fit(X, M, c, seed=seed)
             unit = length_unit(base.width)[:, None, None]
             d2 = torch.cdist(base.scaled(X) / unit, base.scaled(base.centres) / unit).square()
-            for w in widths:
-                cand = RBFBasis(base.centres, base.width * w, base.scale)
-                beta = normalised_gaussians(d2, cand.width, unit)
-                yield cand, beta if bool(torch.isfinite(beta).all()) else cand(X)
+            per = max(1, max_bytes // max(1, B * N * M * X.element_size()))
+            for s in range(0, len(widths), per):
+                ws = widths[s : s + per]
+                cands = [RBFBasis(base.centres, base.width * w, base.scale) for w in ws]
+                wid = torch.stack([cand.width for cand in cands])  # (W, B)
+                betas = normalised_gaussians(d2, wid, unit)
+                if not bool(torch.isfinite(betas).all()):
+                    betas = torch.stack(
+                        [
+                            b if bool(torch.isfinite(b).all()) else cand(X)
+                            for cand, b in zip(cands, betas, strict=True)
+                        ]
+                    )
+                yield cands, betas
 
 
 def pick_bases(cands: list[RBFBasis], pick: Tensor) -> RBFBasis:
