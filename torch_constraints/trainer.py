@@ -542,6 +542,7 @@ class Trainer:
                 held,
                 loose,
                 torch.where(loose, cf.rank, -1),
+                sub,
             )
             if bool(held.any())
             else None

@@ -117,3 +117,24 @@ def test_batched_reading_is_each_problems_own():
             alone.null_space_component(X[b : b + 1])[0], both.null_space_component(X)[b], rtol=0, atol=1e-9
         )
     assert torch.equal(again.projection(X[1:2]), alone.projection(X[1:2]))
+
+
+def test_reading_runs_on_the_selection_subsample(monkeypatch):
+    """Above ``select_points`` the reading (candidate bases, k-means, residual maps) runs on the
+    model-selection subsample, as the other stages do: at N = 10^5 it ran on all points (k-means
+    and the residual maps were 47 of the fit's 61 s); the rank is still read."""
+    from torch_constraints.learn import heldout
+
+    seen = []
+    init = heldout._Problem.__init__
+
+    def spy(self, opts, X, Un, beta_c, groups):
+        seen.append(Un.shape[0])
+        init(self, opts, X, Un, beta_c, groups)
+
+    monkeypatch.setattr(heldout._Problem, "__init__", spy)
+    tr = synthetic.curve_normal(1200, seed=4)
+    te = synthetic.curve_normal(400, seed=1004)
+    m = tc.learn_constraints(tr.X, tr.U, select_points=400)
+    assert seen == [400] and bool(m.train_info.heldout[0]) and m.rank == 1
+    assert float(tc.nppe(te.N, m.projection(te.X), te.pi, te.U)) < 5e-2

@@ -142,6 +142,7 @@ class HeldOutRows:
         todo: Tensor,
         force: Tensor,
         fixed: Tensor,
+        sub: Tensor | None = None,
     ) -> HeldOutFit:
         """Read the problems ``todo (B,)`` of ``X (B, N, P)``, ``Un (B, N, Q)`` (normalised)
         where step 1's ``u_ns`` is in doubt: the start's null space has two or more dimensions,
@@ -151,7 +152,12 @@ class HeldOutRows:
 
         Row weights ``(B, M_c, Q - 1)`` on ``row_basis`` start from ``start`` (the first
         ``start_rank`` of them per problem, e.g. the paper's rows), then from the constant
-        directions ``constant_rows (B, Q, Q)`` (most unpredictable first: the closed form's)."""
+        directions ``constant_rows (B, Q, Q)`` (most unpredictable first: the closed form's).
+        With ``sub`` (point indices, :func:`~torch_constraints.learn.splits.selection_points`)
+        the reading runs on those points only, ``u_ns`` included."""
+        if sub is not None:
+            X, Un = X[:, sub], Un[:, sub]
+            groups = None if groups is None else groups[sub.cpu()]
         B, N, Q = Un.shape
         M_c = row_basis.num_basis
         E = Un.new_full((B, S_max + 1), math.nan)
