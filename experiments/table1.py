@@ -149,7 +149,11 @@ problem whose constraint came out constant is refitted by eq. (10) minimised *jo
 ũ_ns (16 RBFs, 4 × 4; width and placement by leave-one-out eq. 10) and the constant Ã, in
 closed form, at the rank step 3 chose. The default differs from it in reading the rank off
 the predictability spectrum (held-out residuals of u on the state; `learn/constant.py`) and in
-choosing the basis size too, not only the width.
+choosing the basis size too, not only the width. Where the closed form is exact (all 150
+trials here) it is the fit and the paper's steps do not run, so the rows whose options only
+change those steps under the default method ("rows by eq. (10)", "solver = LBFGS",
+`ns_basis` 36 and 49) have the defaults' errors and about their time; `ns_basis = auto` still
+runs step 1's size selection before the closed form.
 
 ## A state-dependent constraint, same code
 
