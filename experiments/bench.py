@@ -67,12 +67,12 @@ def jacobian_times(sizes=(10_000, 100_000), repeats: int = 3) -> dict[int, float
     return out
 
 
-def single_trials(policy: str, n: int, solver: str = "lm", device=None) -> list[float]:
+def single_trials(policy: str, n: int, solver: str = "lm", device=None, method: str = "joint") -> list[float]:
     data = toy.generate(policy, 150, trials=n, seed=7)
     times = []
     for i in range(n):
         with Timer() as t:
-            tc.learn_constraints(data.X[i], data.U[i], solver=solver, device=device)
+            tc.learn_constraints(data.X[i], data.U[i], solver=solver, device=device, method=method)
             _sync(device)
         times.append(t.seconds)
     return times
@@ -375,8 +375,9 @@ def main(argv=None) -> None:
         with Timer() as t_whole:
             tc.learn_constraints(X1, U1, workers=1)
         print(f"Table I, one call, workers=1: {t_whole.seconds:.2f} s")
-    lbfgs = single_trials("limit_cycle", 3, solver="lbfgs")
-    lm = singles["limit_cycle"]
+    # the solvers run in the paper's steps (the default's closed form is exact on the toy)
+    lbfgs = single_trials("limit_cycle", 3, solver="lbfgs", method="paper")
+    lm = single_trials("limit_cycle", 3, method="paper")
     lines.append("| measurement | value |")
     lines.append("|---|---|")
     for policy in toy.POLICIES:
@@ -405,7 +406,8 @@ def main(argv=None) -> None:
             f"not split over threads) | {t_whole.seconds:.2f} s |"
         )
     lines.append(
-        f"| single limit-cycle trial, solver='lbfgs' (median of 3) | {statistics.median(lbfgs):.2f} s "
+        "| single limit-cycle trial, `method=\"paper\"`, solver='lbfgs' (median of 3) "
+        f"| {statistics.median(lbfgs):.2f} s "
         f"(LM: {statistics.median(lm):.3f} s) |"
     )
     if not args.skip_table2:
@@ -461,8 +463,10 @@ included).
     where = machine() if dev is None else f"{machine()}, device {dev} ({torch.cuda.get_device_name()})"
     text = f"""# Benchmarks
 
-Steps 1–3 (eq. 6; rows by eq. 8, the last refined by eq. 10; rank by eq. 10) with default
-options, float64, on {where}. Made by `python experiments/bench.py`; times exclude one
+Library defaults (`method="joint"`: where the constant closed form is exact — every Table I
+trial, AR10, the 7-DoF constant case — it is the whole fit; elsewhere, as for the planar arm,
+the paper's steps 1–3: eq. 6, rows by eq. 8 with the last refined by eq. 10, rank by eq. 10),
+float64, on {where}. Made by `python experiments/bench.py`; times exclude one
 warm-up call per process. The C peer, for comparison (single-threaded): ~0.15–0.19 s per trial,
 ~45 s for the 150 trials, and it aborts in 29–56 % of trials. A single 150-point problem is
 thousands of tiny tensor ops, where a second intra-op thread only adds synchronisation: it is
