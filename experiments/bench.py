@@ -195,7 +195,6 @@ def ar10_trial() -> tuple[float, int]:
 def targets(skip_table2: bool) -> list[str]:
     """Issue 22's speed targets, measured; Markdown lines."""
     rows = ["| measurement | value | target |", "|---|---|---|"]
-    X1, U1 = table1_batch()
     rows.append(f"| Table I, 150 trials in one call (best of 2) | {table1_one_call():.2f} s | ≤ 1.0 s |")
     for n, target in ((150, "≤ 20 ms"), (2000, "≤ 50 ms")):
         sec = one_thread_problem(n)

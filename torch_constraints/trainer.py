@@ -456,22 +456,22 @@ class Trainer:
         cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub, progress=recorder.progress)
         exact = cf.exact()
         if not bool(exact.any()):
-            return self._fit_joint_paper(stages, X, U, features, M_ns, recorder, cf)
+            return self._fit_joint_paper(stages, X, U, Un, scale, sub, S_max, features, M_ns, recorder, cf)
         e, r = exact.nonzero().squeeze(1), (~exact).nonzero().squeeze(1)
-        fe = self._closed_form_fit(X[e], Un[e], scale[e], cf.select(e), features, M_ns, S_max)
+        fe = self._closed_form_fit(X[e], Un[e], scale[e], sub, S_max, cf.select(e), features, M_ns)
         if r.numel() == 0:
             return fe
         live = None if recorder.live is None else recorder.live.part(r)
+        part = Recorder(len(r), recorder.progress, live=live)
         fr = self._fit_joint_paper(
-            stages, X[r], U[r], features, M_ns, Recorder(len(r), recorder.progress, live=live), cf.select(r)
+            stages, X[r], U[r], Un[r], scale[r], sub, S_max, features, M_ns, part, cf.select(r)
         )
         return _reorder(join_fits([fe, fr]), torch.cat([e, r]))
 
-    def _closed_form_fit(self, X, Un, scale, cf: ConstantFit, features, M_ns: int, S_max: int) -> Fit:
+    def _closed_form_fit(self, X, Un, scale, sub, S_max: int, cf: ConstantFit, features, M_ns: int) -> Fit:
         """The fit of problems whose closed form is exact (:meth:`ConstantFit.exact`): its
         rows, rank and ``u_ns``, the rows on the row basis the paper's fit would use."""
         B, N, Q = Un.shape
-        sub = selection_points(N, self.select_points, self.seed, self.groups, Un.device)
         M_c, basis_c = self._row_basis(X, sub)
         empty = ConstraintModel(
             basis_c, [], torch.zeros(B, 0, dtype=torch.bool, device=Un.device), Q, features
@@ -496,19 +496,18 @@ class Trainer:
         )
         return Fit(NullSpaceComponent(cf.basis, cf.W, scale), cmodel, Uc * scale[:, None, None], info)
 
-    def _fit_joint_paper(self, stages: _Stages, X, U, features, M_ns: int, recorder: Recorder, cf) -> Fit:
+    def _fit_joint_paper(
+        self, stages: _Stages, X, U, Un, scale, sub, S_max: int, features, M_ns: int, recorder: Recorder, cf
+    ) -> Fit:
         """:meth:`_fit_joint` where the closed form ``cf`` is not exact: the paper's fit, then
-        the closed form or the held-out reading where they explain the data better."""
+        the closed form or the held-out reading where they explain the data better (``Un``,
+        ``scale``: ``U`` normalised; ``sub``: the model-selection points)."""
         B, N, Q = U.shape
-        Un, scale = normalise(U)
-        sub = selection_points(N, self.select_points, self.seed, self.groups, U.device)
-        S_max = self._max_rank(Q, Q)
-        Phi, U_ns = None, None
         use = cf.explains()
         reference = None
         if self.row_model == "auto" and self.constraint_basis != 1 and bool(use.any()):
             reference = (*self._closed_form_reference(stages, X, Un, sub, S_max), use)
-        fit = self._fit(stages, X, U, Phi, features, U_ns, M_ns, recorder, reference)
+        fit = self._fit(stages, X, U, None, features, None, M_ns, recorder, reference)
         info = fit.info
         info.method = "joint"
         info.predictability = cf.rho
@@ -711,28 +710,7 @@ def _held_out_eq10(cf: ConstantFit, X: Tensor, Un: Tensor, tr: Tensor, va: Tenso
 def _reorder(fit: Fit, order: Tensor) -> Fit:
     """``fit``, whose problem ``i`` is problem ``order[i]`` of the batch, in batch order."""
     inv = torch.argsort(order)
-    info = fit.info
-    fields = {
-        name: getattr(info, name)[inv]
-        for name in (
-            "eq10",
-            "ns_cost",
-            "row_kind",
-            "choice",
-            "row_ridge",
-            "refined",
-            "predictability",
-            "ambiguous",
-            "closed_form",
-            "heldout",
-            "heldout_share",
-        )
-        if getattr(info, name) is not None
-    }
-    log = [(tag, h[:, inv.to(h.device)]) for tag, h in info.log]
-    return Fit(
-        fit.ns.select(inv), fit.constraint.select(inv), fit.U_ns[inv], replace(info, log=log, **fields)
-    )
+    return Fit(fit.ns.select(inv), fit.constraint.select(inv), fit.U_ns[inv], fit.info.select(inv))
 
 
 def _flag_unsupported(fit: Fit, unsupported: Tensor) -> Fit:

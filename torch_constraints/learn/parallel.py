@@ -162,22 +162,14 @@ def join_fits(fits: Sequence[Fit]) -> Fit:
     i0 = infos[0]
     sizes = [f.constraint.active.shape[0] for f in fits]
     cat = lambda name: _cat_field([getattr(i, name) for i in infos], sizes)  # noqa: E731
+    fields = {name: cat(name) for name in TrainInfo.PER_PROBLEM if name != "row_kind"}
     info = TrainInfo(
-        cat("eq10"),
-        cat("ns_cost"),
-        i0.ns_basis,
-        i0.constraint_basis,
-        torch.cat([pad_rows(i.row_kind, S) for i in infos]),
-        merge_logs([i.log for i in infos], sizes),
-        cat("choice"),
-        cat("row_ridge"),
-        cat("refined"),
-        i0.method,
-        cat("predictability"),
-        cat("ambiguous"),
-        cat("closed_form"),
-        cat("heldout"),
-        cat("heldout_share"),
+        ns_basis=i0.ns_basis,
+        constraint_basis=i0.constraint_basis,
+        row_kind=torch.cat([pad_rows(i.row_kind, S) for i in infos]),
+        log=merge_logs([i.log for i in infos], sizes),
+        method=i0.method,
+        **fields,
     )
     return Fit(ns, cm, torch.cat([f.U_ns for f in fits]), info)
 

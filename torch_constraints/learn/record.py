@@ -57,6 +57,27 @@ class TrainInfo:
     heldout: Tensor | None = None
     heldout_share: Tensor | None = None
 
+    #: the fields with one entry per problem (batch dimension first; ``log`` has it second)
+    PER_PROBLEM = (
+        "eq10",
+        "ns_cost",
+        "row_kind",
+        "choice",
+        "row_ridge",
+        "refined",
+        "predictability",
+        "ambiguous",
+        "closed_form",
+        "heldout",
+        "heldout_share",
+    )
+
+    def select(self, idx: Tensor) -> TrainInfo:
+        """The record of the problems ``idx`` of the batch."""
+        fields = {n: getattr(self, n)[idx] for n in self.PER_PROBLEM if getattr(self, n) is not None}
+        log = [(tag, h[:, idx.to(h.device)]) for tag, h in self.log]
+        return replace(self, log=log, **fields)
+
 
 class LiveSink(Protocol):
     """Receives solver histories while a fit runs (e.g. :class:`~torch_constraints.monitor.LiveLog`)."""
