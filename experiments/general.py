@@ -7,9 +7,11 @@ null-space motion (:func:`~torch_constraints.systems.synthetic.curve_normal`), t
 with a one-dimensional task (only x of the end effector, a 2-D null space) by Algorithms 1 and 2,
 and mixed units (Table I's state-dependent toy with one state column in millimetres). Every fit
 is the whole pipeline (step 1 included, no true ``u_ns`` handed in); the trials of a case are
-one batched call. Writes ``experiments/results/general.md``.
+one batched call. Writes ``experiments/results/general.md``; with ``--lengths`` instead the
+3-D nonlinear case per trajectory against the roll-out length at the same 600 points
+(``general_lengths.md``: where the data decide it, and whether the library says so where not).
 
-    python experiments/general.py [--trials 10] [--cases NAME ...]
+    python experiments/general.py [--trials 10] [--cases NAME ...] [--lengths]
 """
 
 from __future__ import annotations
@@ -39,9 +41,10 @@ def stack(sets):
     return {k: torch.stack([getattr(d, k) for d in sets]) for k in ("X", "U", "N", "pi")}
 
 
-def constant_case(Q: int, S: int, policy: str, per: str, trials: int):
-    """Trial i: system seed i, training seed i, test seed 1000 + i."""
-    kw = dict(policy=policy, per=per)
+def constant_case(Q: int, S: int, policy: str, per: str, trials: int, steps: int = 10):
+    """Trial i: system seed i, training seed i, test seed 1000 + i; per trajectory,
+    ``N_POINTS // steps`` roll-outs of ``steps`` steps."""
+    kw = dict(policy=policy, per=per, steps=steps)
     tr = [synthetic.constant_constraint(Q, S, N_POINTS, system_seed=i, seed=i, **kw) for i in range(trials)]
     te = [
         synthetic.constant_constraint(Q, S, N_POINTS, system_seed=i, seed=1000 + i, **kw)
@@ -115,16 +118,51 @@ def mixed_units(trials: int) -> list[str]:
     return out
 
 
+#: roll-out lengths of the --lengths table (10: the main table's)
+LENGTHS = (10, 20, 30, 40, 50, 100)
+
+
+def lengths(trials: int, header: list[str]) -> None:
+    """``general_lengths.md``: 3-D rank 1, nonlinear π, targets per trajectory, 600 points in
+    roll-outs of each length of :data:`LENGTHS`."""
+    lines = [
+        "# General data — the 3-D nonlinear case against the roll-out length",
+        "",
+        "3-D rank 1, nonlinear π, r* per trajectory (the case of `general.md` that the data do "
+        f"not always decide), {N_POINTS} points as `N_POINTS // steps` roll-outs of `steps` "
+        "Euler steps; otherwise as `general.md`. A wrong rank that is not flagged ambiguous "
+        "is the failure that matters: the library answers without saying the data do not decide. "
+        + header[0],
+        "",
+        *header[1:],
+    ]
+    for steps in LENGTHS:
+        train, test, true_rank, options = constant_case(3, 1, "nonlinear", "trajectory", trials, steps)
+        ranks, e, sec, info = fit(train, test, true_rank, options)
+        lines.append(row(f"{N_POINTS // steps} roll-outs × {steps} steps", true_rank, ranks, e, sec, info))
+        silent = int(((ranks != true_rank) & ~info.ambiguous).sum())
+        lines[-1] += f" {silent} |"
+        print(lines[-1], flush=True)
+    write("general_lengths.md", "\n".join(lines) + "\n")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--cases", nargs="+", default=None, help="only cases whose name contains one of these")
     ap.add_argument("--skip", nargs="+", default=(), help="leave out cases whose name contains one of these")
+    ap.add_argument("--lengths", action="store_true", help="the roll-out length table instead")
     args = parse_args(ap, argv, threads=2)
     cmd = "".join(f" --{k} {' '.join(v)}" for k, v in (("cases", args.cases), ("skip", args.skip)) if v)
     if args.trials != 10:
         cmd += f" --trials {args.trials}"
     warm_up()
+    if args.lengths:
+        cols = "| roll-outs | true rank | ranks (count) | correct | NPPE mean | NPPE median | ambiguous "
+        cols += "| closed form | held-out rows | s / fit | wrong, not flagged |"
+        made = f"Made by `python experiments/general.py --lengths` ({machine()})."
+        lengths(args.trials, [made, cols, "|---" * 11 + "|"])
+        return
     lines = [
         "# General data — null spaces of any dimension, small task motions, mixed units",
         "",

@@ -439,7 +439,11 @@ class Trainer:
         (:meth:`~torch_constraints.learn.constant.ConstantFit.explains`), the
         paper's fit chooses its row model against it, and the closed form replaces the fit if
         the kept rows are all constant (rank 0 included) or more than its clear reading. Where
-        it does not, the fit is the paper's. Why: eq. (6) determines ``u_ns`` only for a
+        it does not, the fit is the paper's, except constant rows of more task dimensions than
+        its clear reading: those it replaces, flagged ambiguous. Where the final rows are
+        constant and the closed form's own spectrum disputes its reading
+        (:meth:`~torch_constraints.learn.constant.ConstantFit.disputed`), the rank is flagged
+        ambiguous too. Why: eq. (6) determines ``u_ns`` only for a
         one-dimensional null space, while for a state-dependent constraint step 1's ``u_ns``
         is the better estimate (design notes, "Null spaces of any dimension")."""
         B, N, Q = U.shape
@@ -456,17 +460,18 @@ class Trainer:
         cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub, progress=recorder.progress)
         exact = cf.exact()
         if not bool(exact.any()):
-            return self._fit_joint_paper(stages, X, U, Un, scale, sub, S_max, features, M_ns, recorder, cf)
+            fit = self._fit_joint_paper(stages, X, U, Un, scale, sub, S_max, features, M_ns, recorder, cf)
+            return _flag_disputed(fit, cf)
         e, r = exact.nonzero().squeeze(1), (~exact).nonzero().squeeze(1)
         fe = self._closed_form_fit(X[e], Un[e], scale[e], sub, S_max, cf.select(e), features, M_ns)
         if r.numel() == 0:
-            return fe
+            return _flag_disputed(fe, cf)
         live = None if recorder.live is None else recorder.live.part(r)
         part = Recorder(len(r), recorder.progress, live=live)
         fr = self._fit_joint_paper(
             stages, X[r], U[r], Un[r], scale[r], sub, S_max, features, M_ns, part, cf.select(r)
         )
-        return _reorder(join_fits([fe, fr]), torch.cat([e, r]))
+        return _flag_disputed(_reorder(join_fits([fe, fr]), torch.cat([e, r])), cf)
 
     def _closed_form_fit(self, X, Un, scale, sub, S_max: int, cf: ConstantFit, features, M_ns: int) -> Fit:
         """The fit of problems whose closed form is exact (:meth:`ConstantFit.exact`): its
@@ -516,7 +521,10 @@ class Trainer:
         # task; a reading of none can be a state-dependent task of small motion)
         fewer = ~cf.ambiguous & (cf.rank >= 1) & (cf.rank < fit.constraint.active.sum(1))
         constant = (info.row_kind == 0).all(1)  # all() of no rows is True
-        todo = use & (constant | fewer)
+        # constant rows of more task dimensions than the closed form clearly reads: its
+        # reading stands even where it does not explain the data (a poor regression only
+        # loses null directions, so the extra rows have no support; flagged below)
+        todo = use & (constant | fewer) | (constant & fewer)
         info.closed_form = todo
         # the reading matters where the closed form made the fit, or where the paper's rows
         # are constant and some constant reading explains the data (a direction predictable
@@ -549,7 +557,7 @@ class Trainer:
         # constant rows of more task dimensions than the closed form reads, where it explains
         # nothing: its reading only loses null directions to a poor regression, so no constant
         # reading supports that rank (a rank the closed form reads stands: Table II's (x, z)
-        # keeps constant rows at it)
+        # keeps constant rows at it); flagged, whether or not a clear reading replaced them
         unsupported = constant & ~use & (fit.constraint.active.sum(1) > cf.rank)
         if not bool(todo.any()):
             return _flag_unsupported(self._take_heldout(fit, hf, held, X, Un, scale), unsupported)
@@ -718,6 +726,17 @@ def _flag_unsupported(fit: Fit, unsupported: Tensor) -> Fit:
     replace the rows."""
     info = fit.info
     info.ambiguous = info.ambiguous | (unsupported & ~info.heldout)
+    return fit
+
+
+def _flag_disputed(fit: Fit, cf: ConstantFit) -> Fit:
+    """``fit`` with its rank ambiguous where its rows are constant (the closed form's kind of
+    answer), the held-out reading did not replace them, and the closed form's own spectrum
+    disputes its reading (:meth:`~torch_constraints.learn.constant.ConstantFit.disputed`)."""
+    info = fit.info
+    constant = (info.row_kind == int(RowModel.CONSTANT)).all(1)
+    held = torch.zeros_like(constant) if info.heldout is None else info.heldout
+    info.ambiguous = info.ambiguous | (cf.disputed() & constant & ~held)
     return fit
 
 

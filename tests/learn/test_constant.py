@@ -181,19 +181,71 @@ def test_actions_in_fewer_directions_than_q(dtype):
     assert m.rank in (0, 1, 2) and bool(torch.isfinite(m.projection(X)).all())
 
 
-def test_constant_rows_no_constant_reading_supports_warn():
-    """A rank-1 constraint in 3-D, nonlinear π, 60 short roll-outs (general.md's trial 1): the
-    null motion of even the true constraint is not predictable from the other roll-outs, so the
-    closed form explains nothing and the paper's fit keeps constant rows of a wrong rank; that
-    rank is flagged, not returned silently."""
-    kw = dict(policy="nonlinear", per="trajectory", system_seed=1)
-    tr = synthetic.constant_constraint(3, 1, 600, seed=1, **kw)
+@pytest.mark.parametrize("system, paper_rank, rank", [(1, 3, 2), (7, 2, 1)])
+def test_clear_reading_replaces_constant_rows_of_a_higher_rank(system, paper_rank, rank):
+    """A rank-1 constraint in 3-D, nonlinear π, 60 short roll-outs (general.md's trials 1 and 7):
+    the null motion of even the true constraint is not predictable from the other roll-outs, so
+    the closed form explains nothing, and the paper's fit keeps constant rows of more task
+    dimensions than the closed form clearly reads. The reading replaces them (trial 7: the true
+    rank), flagged: the data do not decide it."""
+    kw = dict(policy="nonlinear", per="trajectory", system_seed=system)
+    tr = synthetic.constant_constraint(3, 1, 600, seed=system, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tc.AmbiguousRankWarning)
+        paper = tc.learn_constraints(tr.X, tr.U, groups=tr.traj, method="paper")
+    assert paper.rank == paper_rank and bool((paper.train_info.row_kind == 0).all())
     with pytest.warns(tc.AmbiguousRankWarning, match="do not clearly decide the rank"):
         m = tc.learn_constraints(tr.X, tr.U, groups=tr.traj)
     info = m.train_info
-    assert m.rank != 1  # the data do not decide it: without the flag this would pass silently
-    assert bool(info.ambiguous[0]) and not bool(info.closed_form[0]) and not bool(info.heldout[0])
+    assert m.rank == rank
+    assert bool(info.ambiguous[0]) and bool(info.closed_form[0]) and not bool(info.heldout[0])
     assert bool((info.row_kind == 0).all())
+
+
+def test_disputed_reading_is_the_spectrum_s_clearly_larger_gap_elsewhere():
+    """:meth:`ConstantFit.disputed` on hand-made spectra: a gap twice the reading's (in log)
+    at a split with a null direction disputes it; a split of no null direction, or a gap only
+    a little larger, does not."""
+    from torch_constraints.learn.constant import ConstantFit
+
+    def disputed(rho, rank):
+        rho = torch.tensor([rho], dtype=torch.float64)
+        B, Q = rho.shape
+        return bool(
+            ConstantFit(
+                torch.tensor([rank]), torch.eye(Q)[None], None, None, rho, torch.tensor([False])
+            ).disputed()[0]
+        )
+
+    # rank 2 read, but 2.53 -> 2.5e7 (log gap 16.1) dwarfs 0.005 -> 2.53 (6.2): rank 1 as likely
+    assert disputed([0.005, 2.53, 2.5e7], 2)
+    assert not disputed([0.005, 2.53, 2.5e7], 1)  # the reading is the largest gap
+    assert not disputed([1e-6, 1e-5, 1.0], 1)
+    # Fig. 4's N = 16: nothing predictable; the largest gap says "no null direction"
+    assert not disputed([0.928, 2.58], 1)
+    # a larger gap, but under twice the reading's: null_dimension's own tolerance
+    assert not disputed([0.51, 6.91], 2)
+    assert math.log(6.91 / 0.51) < 2 * math.log(0.51 / TASK_MIN)
+
+
+def test_disputed_reading_flags_constant_rows_only(monkeypatch):
+    """Where the closed form's spectrum disputes its reading, the rank is flagged if the final
+    rows are constant (the closed form's kind of answer), not where the held-out reading made
+    state-dependent rows; the fit itself is unchanged."""
+    from torch_constraints.learn.constant import ConstantFit
+
+    const = toy.generate("linear", 150, seed=3)
+    state = toy.generate("linear", 500, seed=21, constraint="state_dependent")
+    refs = [tc.learn_constraints(d.X, d.U) for d in (const, state)]
+    monkeypatch.setattr(ConstantFit, "disputed", lambda self: torch.ones_like(self.ambiguous))
+    with pytest.warns(tc.AmbiguousRankWarning, match="decide the rank of 1 of 1"):
+        fits = [tc.learn_constraints(const.X, const.U)]
+    fits.append(tc.learn_constraints(state.X, state.U))  # not flagged: no warning (pytest -W error)
+    assert [bool(r.train_info.ambiguous[0]) for r in refs] == [False, False]
+    assert bool(refs[1].train_info.heldout[0])  # state-dependent rows by the held-out reading
+    assert [bool(m.train_info.ambiguous[0]) for m in fits] == [True, False]
+    for d, r, m in zip((const, state), refs, fits, strict=True):
+        assert torch.equal(m.projection(d.X), r.projection(d.X))
 
 
 def test_exact_closed_form_skips_the_papers_steps_in_a_mixed_batch():

@@ -56,19 +56,27 @@ def null_dimension(rho: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     is under 4x, or another admissible split is nearly as good (within a factor 2 in log).
     """
     B, Q = rho.shape
-    r = torch.nan_to_num(rho, nan=math.inf).clamp_min(RHO_FLOOR).log()
-    lo = torch.cat([torch.full_like(r[:, :1], math.log(TASK_MIN)), r], 1)  # rho_k, k = 0..Q
-    hi = torch.cat([r, torch.full_like(r[:, :1], math.log(NULL_MAX))], 1)  # rho_{k+1}
-    ok = torch.ones_like(lo, dtype=torch.bool)
+    r, gaps = _split_gaps(rho)
+    ok = torch.ones_like(gaps, dtype=torch.bool)
     ok[:, 1:] &= r <= math.log(NULL_MAX)  # the last null direction is mostly predictable
     ok[:, :Q] &= r >= math.log(TASK_MIN)  # the first task direction is unpredictable enough
-    score = torch.where(ok, hi - lo, -math.inf)
+    score = torch.where(ok, gaps, -math.inf)
     top = score.topk(min(2, Q + 1), dim=1)
     k = top.indices[:, 0]
     best = top.values[:, 0]
     second = top.values[:, 1] if Q >= 1 else torch.full_like(best, -math.inf)
     ambiguous = (best < math.log(4)) | (second > 0.5 * best)
     return k, best, ambiguous
+
+
+def _split_gaps(rho: Tensor) -> tuple[Tensor, Tensor]:
+    """``log rho`` (floored at ``RHO_FLOOR``, ``nan`` as ``inf``) ``(B, Q)`` and the log-ratio
+    gap of each split ``k = 0..Q`` ``(B, Q + 1)``: ``rho_{k+1} / rho_k``, with ``rho_0 =
+    TASK_MIN`` and ``rho_{Q+1} = NULL_MAX``."""
+    r = torch.nan_to_num(rho, nan=math.inf).clamp_min(RHO_FLOOR).log()
+    lo = torch.cat([torch.full_like(r[:, :1], math.log(TASK_MIN)), r], 1)  # rho_k, k = 0..Q
+    hi = torch.cat([r, torch.full_like(r[:, :1], math.log(NULL_MAX))], 1)  # rho_{k+1}
+    return r, hi - lo
 
 
 def predictability_spectrum(R: Tensor, U: Tensor, weight: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -133,6 +141,20 @@ class ConstantFit:
         every such problem measured they were not; design notes, "Exact closed forms skip
         the paper's steps")."""
         return self.explains() & ~self.ambiguous & (self.rank >= 1) & (self.null_rho() <= EXPLAINED_MAX)
+
+    def disputed(self) -> Tensor:
+        """``(B,)``: the model's own spectrum has a clearly larger gap (twice the reading's,
+        in log, the factor of :func:`null_dimension`'s ambiguity) at a split with one or more
+        null directions, admissible or not. The reading comes from the clearest candidate and
+        from the bounds ``TASK_MIN``/``NULL_MAX``; where the model's spectrum disputes it, a
+        direction lies between a poorly predicted null direction and a task, and the data do
+        not say which (short trajectories of a nonlinear ``u_ns``: design notes, "Null spaces
+        of any dimension"). A flag only: it changes no fit."""
+        gaps = torch.nan_to_num(_split_gaps(self.rho)[1], nan=-math.inf)  # inf - inf: no gap
+        k = self.rho.shape[-1] - self.rank
+        best, j = gaps.max(1)
+        at_k = gaps.gather(1, k[:, None])[:, 0]
+        return (j != k) & (j >= 1) & (best >= 2 * at_k)
 
     def select(self, idx: Tensor) -> ConstantFit:
         """The problems ``idx`` of the batch."""
