@@ -559,8 +559,12 @@ class Trainer:
         # reading supports that rank (a rank the closed form reads stands: Table II's (x, z)
         # keeps constant rows at it); flagged, whether or not a clear reading replaced them
         unsupported = constant & ~use & (fit.constraint.active.sum(1) > cf.rank)
+        # the paper's constant rows at the rank the closed form clearly reads: two readings
+        # agree, so a held-out reading that is not clear (noise limits how far the held-out
+        # share can drop) does not make the rank ambiguous
+        agree = constant & ~cf.ambiguous & (fit.constraint.active.sum(1) == cf.rank)
         if not bool(todo.any()):
-            return _flag_unsupported(self._take_heldout(fit, hf, held, X, Un, scale), unsupported)
+            return _flag_unsupported(self._take_heldout(fit, hf, held, X, Un, scale, agree), unsupported)
         cns = NullSpaceComponent(cf.basis, cf.W, scale)
         ns_model = cns if bool(todo.all()) else _where_ns(todo, cns, fit.ns)
         Uc = cf.basis(X) @ cf.W
@@ -575,16 +579,19 @@ class Trainer:
         info.ns_cost = torch.where(todo, cost, info.ns_cost)
         info.row_kind = row_kind
         fit = Fit(ns_model, cmodel, Uns * scale[:, None, None], info)
-        return _flag_unsupported(self._take_heldout(fit, hf, held, X, Un, scale), unsupported)
+        return _flag_unsupported(self._take_heldout(fit, hf, held, X, Un, scale, agree), unsupported)
 
     def _heldout_rows(self) -> bool:
         """The held-out reading runs (state-dependent rows are allowed)."""
         return self.row_model != "constant" and self.constraint_basis != 1
 
-    def _take_heldout(self, fit: Fit, hf: HeldOutFit | None, held: Tensor, X, Un, scale) -> Fit:
+    def _take_heldout(
+        self, fit: Fit, hf: HeldOutFit | None, held: Tensor, X, Un, scale, agree: Tensor
+    ) -> Fit:
         """``fit`` with the held-out reading's rows, rank and ``u_ns`` where it is clear
         (:class:`~torch_constraints.learn.heldout.HeldOutRows`); where it is not and the
-        paper's rows stand, the rank is ambiguous."""
+        paper's rows stand, the rank is ambiguous unless they ``agree`` with the closed
+        form's clear reading."""
         info = fit.info
         B, N, Q = Un.shape
         info.heldout = torch.zeros(B, dtype=torch.bool, device=Un.device)
@@ -592,7 +599,7 @@ class Trainer:
             return fit
         info.heldout_share = hf.E
         take = hf.tried & hf.clear & (~info.closed_form | hf.varies)
-        info.ambiguous = info.ambiguous | (hf.tried & ~hf.clear & ~info.closed_form)
+        info.ambiguous = info.ambiguous | (hf.tried & ~hf.clear & ~info.closed_form & ~agree)
         if not bool(take.any()):
             return fit
         info.heldout = take

@@ -248,6 +248,23 @@ def test_disputed_reading_flags_constant_rows_only(monkeypatch):
         assert torch.equal(m.projection(d.X), r.projection(d.X))
 
 
+def test_noisy_toy_readings_that_agree_are_not_flagged():
+    """Fig. 4's limit cycle at 5 % noise (seed 203): the closed form clearly reads rank 1 but
+    does not explain the data to EXPLAINED_MAX (the noise), the paper's fit keeps one constant
+    row, and the held-out reading is not clear (noise bounds how far the held-out share drops).
+    The two readings agree, so the correct rank is not flagged (it was in 47 of 50 trials)."""
+    d = toy.generate("limit_cycle", 150, trials=3, seed=203, noise=0.05)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", tc.AmbiguousRankWarning)
+        m = tc.learn_constraints(d.X, d.U)
+    info = m.train_info
+    assert m.ranks.tolist() == [1, 1, 1]
+    assert not bool(info.closed_form.any()) and not bool(info.heldout.any())
+    E = info.heldout_share
+    assert bool((E[:, 0] / E[:, 1] < 100).all())  # no rank drops the held-out share 100x
+    assert float(tc.nppe(d.N, m.projection(d.X), d.pi, d.U).max()) < 0.05
+
+
 def test_exact_closed_form_skips_the_papers_steps_in_a_mixed_batch():
     """A batch of a constant constraint (Table I's toy: the closed form is exact) and a
     state-dependent one (it is not): the first is the closed form with no step-1 solve, the
