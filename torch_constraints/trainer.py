@@ -461,17 +461,17 @@ class Trainer:
         exact = cf.exact()
         if not bool(exact.any()):
             fit = self._fit_joint_paper(stages, X, U, Un, scale, sub, S_max, features, M_ns, recorder, cf)
-            return _flag_disputed(fit, cf)
+            return _flag_disputed(fit, cf, S_max)
         e, r = exact.nonzero().squeeze(1), (~exact).nonzero().squeeze(1)
         fe = self._closed_form_fit(X[e], Un[e], scale[e], sub, S_max, cf.select(e), features, M_ns)
         if r.numel() == 0:
-            return _flag_disputed(fe, cf)
+            return _flag_disputed(fe, cf, S_max)
         live = None if recorder.live is None else recorder.live.part(r)
         part = Recorder(len(r), recorder.progress, live=live)
         fr = self._fit_joint_paper(
             stages, X[r], U[r], Un[r], scale[r], sub, S_max, features, M_ns, part, cf.select(r)
         )
-        return _flag_disputed(_reorder(join_fits([fe, fr]), torch.cat([e, r])), cf)
+        return _flag_disputed(_reorder(join_fits([fe, fr]), torch.cat([e, r])), cf, S_max)
 
     def _closed_form_fit(self, X, Un, scale, sub, S_max: int, cf: ConstantFit, features, M_ns: int) -> Fit:
         """The fit of problems whose closed form is exact (:meth:`ConstantFit.exact`): its
@@ -736,14 +736,14 @@ def _flag_unsupported(fit: Fit, unsupported: Tensor) -> Fit:
     return fit
 
 
-def _flag_disputed(fit: Fit, cf: ConstantFit) -> Fit:
+def _flag_disputed(fit: Fit, cf: ConstantFit, S_max: int) -> Fit:
     """``fit`` with its rank ambiguous where its rows are constant (the closed form's kind of
     answer), the held-out reading did not replace them, and the closed form's own spectrum
     disputes its reading (:meth:`~torch_constraints.learn.constant.ConstantFit.disputed`)."""
     info = fit.info
     constant = (info.row_kind == int(RowModel.CONSTANT)).all(1)
     held = torch.zeros_like(constant) if info.heldout is None else info.heldout
-    info.ambiguous = info.ambiguous | (cf.disputed() & constant & ~held)
+    info.ambiguous = info.ambiguous | (cf.disputed(S_max) & constant & ~held)
     return fit
 
 

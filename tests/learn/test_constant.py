@@ -208,19 +208,21 @@ def test_disputed_reading_is_the_spectrum_s_clearly_larger_gap_elsewhere():
     a little larger, does not."""
     from torch_constraints.learn.constant import ConstantFit
 
-    def disputed(rho, rank):
+    def disputed(rho, rank, S_max=None):
         rho = torch.tensor([rho], dtype=torch.float64)
         B, Q = rho.shape
         return bool(
             ConstantFit(
                 torch.tensor([rank]), torch.eye(Q)[None], None, None, rho, torch.tensor([False])
-            ).disputed()[0]
+            ).disputed(S_max)[0]
         )
 
     # rank 2 read, but 2.53 -> 2.5e7 (log gap 16.1) dwarfs 0.005 -> 2.53 (6.2): rank 1 as likely
     assert disputed([0.005, 2.53, 2.5e7], 2)
     assert not disputed([0.005, 2.53, 2.5e7], 1)  # the reading is the largest gap
     assert not disputed([1e-6, 1e-5, 1.0], 1)
+    # a rank the caller capped (max_rank=1) at a spectrum whose largest gap says rank 2
+    assert disputed([1e-6, 1.0, 1.5], 1) and not disputed([1e-6, 1.0, 1.5], 1, S_max=1)
     # Fig. 4's N = 16: nothing predictable; the largest gap says "no null direction"
     assert not disputed([0.928, 2.58], 1)
     # a larger gap, but under twice the reading's: null_dimension's own tolerance
@@ -237,7 +239,7 @@ def test_disputed_reading_flags_constant_rows_only(monkeypatch):
     const = toy.generate("linear", 150, seed=3)
     state = toy.generate("linear", 500, seed=21, constraint="state_dependent")
     refs = [tc.learn_constraints(d.X, d.U) for d in (const, state)]
-    monkeypatch.setattr(ConstantFit, "disputed", lambda self: torch.ones_like(self.ambiguous))
+    monkeypatch.setattr(ConstantFit, "disputed", lambda self, S_max=None: torch.ones_like(self.ambiguous))
     with pytest.warns(tc.AmbiguousRankWarning, match="decide the rank of 1 of 1"):
         fits = [tc.learn_constraints(const.X, const.U)]
     fits.append(tc.learn_constraints(state.X, state.U))  # not flagged: no warning (pytest -W error)

@@ -142,19 +142,22 @@ class ConstantFit:
         the paper's steps")."""
         return self.explains() & ~self.ambiguous & (self.rank >= 1) & (self.null_rho() <= EXPLAINED_MAX)
 
-    def disputed(self) -> Tensor:
+    def disputed(self, S_max: int | None = None) -> Tensor:
         """``(B,)``: the model's own spectrum has a clearly larger gap (twice the reading's,
         in log, the factor of :func:`null_dimension`'s ambiguity) at a split with one or more
         null directions, admissible or not. The reading comes from the clearest candidate and
         from the bounds ``TASK_MIN``/``NULL_MAX``; where the model's spectrum disputes it, a
         direction lies between a poorly predicted null direction and a task, and the data do
         not say which (short trajectories of a nonlinear ``u_ns``: design notes, "Null spaces
-        of any dimension"). A flag only: it changes no fit."""
+        of any dimension"). A flag only: it changes no fit. ``S_max``: a largest gap at more
+        task rows than that (a rank the caller capped) does not dispute."""
         gaps = torch.nan_to_num(_split_gaps(self.rho)[1], nan=-math.inf)  # inf - inf: no gap
         k = self.rho.shape[-1] - self.rank
+        Q = self.rho.shape[-1]
+        lo = 1 if S_max is None else max(1, Q - S_max)
         best, j = gaps.max(1)
         at_k = gaps.gather(1, k[:, None])[:, 0]
-        return (j != k) & (j >= 1) & (best >= 2 * at_k)
+        return (j != k) & (j >= lo) & (best >= 2 * at_k)
 
     def select(self, idx: Tensor) -> ConstantFit:
         """The problems ``idx`` of the batch."""
