@@ -459,19 +459,19 @@ class Trainer:
             return fit
         cf = stages.constant.fit(X, Un, self.groups, S_max, sub=sub, progress=recorder.progress)
         exact = cf.exact()
-        if not bool(exact.any()):
-            fit = self._fit_joint_paper(stages, X, U, Un, scale, sub, S_max, features, M_ns, recorder, cf)
-            return _flag_disputed(fit, cf, S_max)
         e, r = exact.nonzero().squeeze(1), (~exact).nonzero().squeeze(1)
-        fe = self._closed_form_fit(X[e], Un[e], scale[e], sub, S_max, cf.select(e), features, M_ns)
-        if r.numel() == 0:
-            return _flag_disputed(fe, cf, S_max)
-        live = None if recorder.live is None else recorder.live.part(r)
-        part = Recorder(len(r), recorder.progress, live=live)
-        fr = self._fit_joint_paper(
-            stages, X[r], U[r], Un[r], scale[r], sub, S_max, features, M_ns, part, cf.select(r)
-        )
-        return _flag_disputed(_reorder(join_fits([fe, fr]), torch.cat([e, r])), cf, S_max)
+        if e.numel() == 0:
+            fit = self._fit_joint_paper(stages, X, U, Un, scale, sub, S_max, features, M_ns, recorder, cf)
+        else:
+            fit = self._closed_form_fit(X[e], Un[e], scale[e], sub, S_max, cf.select(e), features, M_ns)
+            if r.numel() > 0:
+                live = None if recorder.live is None else recorder.live.part(r)
+                part = Recorder(len(r), recorder.progress, live=live)
+                fr = self._fit_joint_paper(
+                    stages, X[r], U[r], Un[r], scale[r], sub, S_max, features, M_ns, part, cf.select(r)
+                )
+                fit = _reorder(join_fits([fit, fr]), torch.cat([e, r]))
+        return _flag_disputed(fit, cf, S_max)
 
     def _closed_form_fit(self, X, Un, scale, sub, S_max: int, cf: ConstantFit, features, M_ns: int) -> Fit:
         """The fit of problems whose closed form is exact (:meth:`ConstantFit.exact`): its
@@ -519,7 +519,8 @@ class Trainer:
         # the closed form replaces constant rows, and state-dependent ones where it clearly
         # reads fewer task dimensions, but some (the paper's rows then took null motion for a
         # task; a reading of none can be a state-dependent task of small motion)
-        fewer = ~cf.ambiguous & (cf.rank >= 1) & (cf.rank < fit.constraint.active.sum(1))
+        n_rows = fit.constraint.active.sum(1)
+        fewer = ~cf.ambiguous & (cf.rank >= 1) & (cf.rank < n_rows)
         constant = (info.row_kind == 0).all(1)  # all() of no rows is True
         # constant rows of more task dimensions than the closed form clearly reads: its
         # reading stands even where it does not explain the data (a poor regression only
@@ -542,7 +543,7 @@ class Trainer:
                 Un,
                 fit.constraint.basis,
                 list(fit.constraint.weights),
-                fit.constraint.active.sum(1),
+                n_rows,
                 cf.rows,
                 self.groups,
                 S_max,
@@ -558,11 +559,11 @@ class Trainer:
         # nothing: its reading only loses null directions to a poor regression, so no constant
         # reading supports that rank (a rank the closed form reads stands: Table II's (x, z)
         # keeps constant rows at it); flagged, whether or not a clear reading replaced them
-        unsupported = constant & ~use & (fit.constraint.active.sum(1) > cf.rank)
+        unsupported = constant & ~use & (n_rows > cf.rank)
         # the paper's constant rows at the rank the closed form clearly reads: two readings
         # agree, so a held-out reading that is not clear (noise limits how far the held-out
         # share can drop) does not make the rank ambiguous
-        agree = constant & ~cf.ambiguous & (fit.constraint.active.sum(1) == cf.rank)
+        agree = constant & ~cf.ambiguous & (n_rows == cf.rank)
         if not bool(todo.any()):
             return _flag_unsupported(self._take_heldout(fit, hf, held, X, Un, scale, agree), unsupported)
         cns = NullSpaceComponent(cf.basis, cf.W, scale)

@@ -152,8 +152,8 @@ class ConstantFit:
         of any dimension"). A flag only: it changes no fit. ``S_max``: a largest gap at more
         task rows than that (a rank the caller capped) does not dispute."""
         gaps = torch.nan_to_num(_split_gaps(self.rho)[1], nan=-math.inf)  # inf - inf: no gap
-        k = self.rho.shape[-1] - self.rank
         Q = self.rho.shape[-1]
+        k = Q - self.rank
         lo = 1 if S_max is None else max(1, Q - S_max)
         best, j = gaps.max(1)
         at_k = gaps.gather(1, k[:, None])[:, 0]
