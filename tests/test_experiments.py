@@ -26,6 +26,7 @@ ABLATIONS = (
     "local_spectrum",
     "refine_noise",
     "row_ridge",
+    "rows_on_true_uns",
     "sinusoidal_span",
     "step1_budget",
 )
