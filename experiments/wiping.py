@@ -18,6 +18,7 @@ import argparse
 
 import torch
 from _common import Timer, g, machine, parse_args, write
+from torch import Tensor
 
 import torch_constraints as tc
 from torch_constraints.learn.predict import KMEANS_SIZES, candidate_bases, loo_residuals
@@ -40,6 +41,31 @@ def unpredictable_share(X, Un, Phi, Lam, groups) -> float:
         float(loo_residuals(beta, V, groups).square().sum()) / total
         for _, beta in candidate_bases(X, sizes, "auto", 0, REFINE_WIDTHS)
     )
+
+
+def functional_shares(X, Un, Phi, Wt, groups) -> tuple[float, float]:
+    """In the candidate-row coordinates ``v = Phi u`` (6-D tool twists), where the constraint
+    is constant (``W v = b``): the least held-out share of the motion along the true task
+    functionals (the rows of ``W``) and the largest along the null functionals (``ker W``), at
+    the candidate basis whose largest null share is least. A constant reading in these
+    coordinates can find ``W`` only where the first is clearly above the second."""
+    V = (Phi @ Un[..., None])[..., 0]
+    G = V[0].T @ V[0]
+    Kn = torch.linalg.svd(Wt)[2][Wt.shape[0] :]
+
+    def shares(C: Tensor, L: Tensor) -> Tensor:
+        Lq = torch.linalg.qr(L.T)[0]
+        return torch.linalg.eigvals(torch.linalg.solve(Lq.T @ G @ Lq, Lq.T @ C @ Lq)).real
+
+    sizes = tuple(m for m in KMEANS_SIZES if m <= X.shape[1] // 3)
+    best = None
+    for _, beta in candidate_bases(X, sizes, "auto", 0, REFINE_WIDTHS):
+        R = loo_residuals(beta, V, groups)[0]
+        C = R.T @ R
+        task, null = float(shares(C, Wt).min()), float(shares(C, Kn).max())
+        if best is None or null < best[1]:
+            best = (task, null)
+    return best
 
 
 def main(argv=None) -> None:
@@ -89,10 +115,18 @@ def main(argv=None) -> None:
         "(`SubsetRows`). The task motion is a small share of `u`, and `b` vanishes once a "
         "demonstration reaches its stand-off.",
         "",
-        "| trial | E_0 | E with the true rows | E, best 3 Jacobian rows | task share of Σ‖u‖² |",
-        "|---|---|---|---|---|",
+        "The last two columns test a constant reading in the candidate-row coordinates instead, "
+        "`v = J(q) u` (the tool twist), where the constraint is constant (`W v = b`): the least "
+        "held-out share of the motion along the true task functionals (the rows of `W`) and the "
+        "largest along the null ones (`ker W`), at the candidate basis whose largest null share is "
+        "least. Such a reading can find `W` only where the first is clearly above the second.",
+        "",
+        "| trial | E_0 | E with the true rows | E, best 3 Jacobian rows | task share of Σ‖u‖² "
+        "| twist: least task share | twist: largest null share |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for i, d in enumerate(trains[: min(4, args.trials)]):
+    n_diag, n_clear = min(4, args.trials), 0
+    for i, d in enumerate(trains[:n_diag]):
         Xi, Ui = d.X[None], d.U[None]
         scale = Ui.square().sum(-1).mean().sqrt()
         Un = Ui / scale
@@ -100,9 +134,12 @@ def main(argv=None) -> None:
         W = d.planes[0].weights()[None, None]
         sf = SubsetRows().fit(Xi, Un, Phi, groups, 6)
         task = float(d.u_ts.square().sum() / d.U.square().sum())
+        t_sh, n_sh = functional_shares(Xi, Un, Phi, W[0, 0], groups)
+        n_clear += t_sh >= 4 * n_sh  # the gap a clear reading needs (constant.null_dimension)
         lines.append(
             f"| {i} | {g(unpredictable_share(Xi, Un, Phi, None, groups))} | "
-            f"{g(unpredictable_share(Xi, Un, Phi, W, groups))} | {g(sf.share[0, 3])} | {g(task)} |"
+            f"{g(unpredictable_share(Xi, Un, Phi, W, groups))} | {g(sf.share[0, 3])} | {g(task)} "
+            f"| {g(t_sh)} | {g(n_sh)} |"
         )
         print(lines[-1])
     lines += [
@@ -111,6 +148,10 @@ def main(argv=None) -> None:
         "as large as the whole task motion (the last) or larger, so neither the subset reading nor "
         "a fitted selection can tell the task rows from the data by this test; the paper's fit "
         "(eq. 12 on step 1's u~_ns) meets eq. (6)'s ambiguity of a 4-D null space (issue 21). "
+        "Nor does a constant reading of the tool twists: the task shares are at least 4× the null "
+        f"shares (the gap a clear reading needs) in {n_clear} of {n_diag} trials. Part of the task "
+        "motion is predictable from the state (b is a function of q within a demonstration and "
+        "vanishes at the stand-off), and part of the null motion is not. "
         "Open: issue 23.",
     ]
     write("wiping.md", "\n".join(lines) + "\n")
