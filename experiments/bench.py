@@ -10,17 +10,22 @@ in a fresh process for its wall time and peak RSS; (f) B = 1, 10, 150 toy proble
 in one batched call. ``--device cuda`` runs (a), (e) and (f) on the GPU (the device is named).
 ``--baseline DIR`` (another checkout, e.g. ``git worktree add /tmp/base HEAD~3``) times Table I
 in one call with that code and with this code, alternating fresh processes: on shared machines
-that drift 2x within an hour, only such interleaved runs compare two versions.
+that drift 2x within an hour, only such interleaved runs compare two versions. ``--profile``
+instead writes ``bench_profile.md``: where the time of the targets' slow cases goes (cProfile:
+solver calls, Gauss-Newton linearisations, held-out regressions, QR factorisations, and the
+library functions with the most own time).
 
     python experiments/bench.py [--device cuda] [--sizes 1e3 1e4 1e5 1e6] [--skip-table2]
-                                [--baseline DIR [--rounds 3]]
+                                [--baseline DIR [--rounds 3]] [--profile]
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
 import os
+import pstats
 import resource
 import statistics
 import subprocess
@@ -228,6 +233,84 @@ def targets(skip_table2: bool) -> list[str]:
     return rows
 
 
+#: what --profile counts: label -> (end of the file name, function name), matched in cProfile's keys
+COUNTED = {
+    "LM solves": ("lm.py", "levenberg_marquardt"),
+    "Gauss–Newton linearisations": ("problem.py", "linearize"),
+    "held-out regressions": ("predict.py", "loo_residuals"),
+    "QR factorisations": ("~", "linalg_qr"),
+}
+
+
+def profiled(fn) -> tuple[float, pstats.Stats]:
+    """Seconds of ``fn()`` under cProfile (its overhead included) and the statistics."""
+    pr = cProfile.Profile()
+    with Timer() as t:
+        pr.enable()
+        fn()
+        pr.disable()
+    return t.seconds, pstats.Stats(pr)
+
+
+def profile_row(label: str, seconds: float, st: pstats.Stats, top: int = 4) -> str:
+    """A Markdown row: seconds, the COUNTED calls (and their cumulative seconds), and the
+    library functions with the most own time."""
+    calls = []
+    for file, fn in COUNTED.values():
+        hits = [v for k, v in st.stats.items() if k[0].endswith(file) and fn in k[2]]
+        n, cum = sum(v[1] for v in hits), sum(v[3] for v in hits)
+        calls.append(f"{n} ({cum:.2f} s)")
+    mine = sorted(((v[2], k) for k, v in st.stats.items()), reverse=True)[:top]
+    own = ", ".join(f"`{_function_name(k)}` {t:.2f}" for t, k in mine)
+    return f"| {label} | {seconds:.2f} | " + " | ".join(calls) + f" | {own} |"
+
+
+def _function_name(key: tuple) -> str:
+    """``learn/step1.py:fit`` for a Python function, ``linalg_qr`` / ``matmul`` for a built-in."""
+    file, _, name = key
+    if file == "~":  # "<built-in method torch._C._linalg.linalg_qr>", "<method 'bmm' of ...>"
+        name = name.strip("<>").split("'")[1] if "'" in name else name.strip("<>").split(".")[-1]
+        return name
+    return f"{Path(file).parent.name}/{Path(file).name}:{name}"
+
+
+def profile() -> list[str]:
+    """``--profile``: the slow cases of issue 22's targets, stage by stage."""
+    head = "| case | s (profiled) | " + " | ".join(COUNTED) + " | most own time (s) |"
+    rows = [head, "|" + "---|" * (len(COUNTED) + 3)]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for n in (150, 2000):
+            d = toy.generate("limit_cycle", n, trials=1, seed=5)
+            sec, st = profiled(lambda d=d: tc.learn_constraints(d.X[0], d.U[0]))
+            rows.append(profile_row(f"one limit-cycle problem, N = {n}, one thread", sec, st))
+            print(rows[-1], flush=True)
+    finally:
+        torch.set_num_threads(threads)
+    arm = PlanarArm()
+    d = arm.generate("xz", 50, 50, seed=0)
+    out = {}
+
+    def step1():
+        ns = tc.learn_constraints(d.X, d.U, ns_basis=100, centres="kmeans", max_rank=0, groups=d.traj)
+        out["U_ns"] = ns.null_space_component(d.X)
+
+    sec, st = profiled(step1)
+    rows.append(profile_row("Table II trial (x, z): step 1 (M = 100)", sec, st))
+    print(rows[-1], flush=True)
+    common = dict(null_space_component=out["U_ns"], centres="kmeans", groups=d.traj)
+    stages = (
+        ("learn a rows (Alg. 2, M = 50)", dict(constraint_basis=50)),
+        ("learn λ rows (Alg. 1, M = 16)", dict(features=lambda X: arm.task(X)[1], constraint_basis=16)),
+    )
+    for label, kw in stages:
+        sec, st = profiled(lambda kw=kw: tc.learn_constraints(d.X, d.U, **kw, **common))
+        rows.append(profile_row(f"Table II trial (x, z): {label}", sec, st))
+        print(rows[-1], flush=True)
+    return rows
+
+
 def table1_batch() -> tuple[torch.Tensor, torch.Tensor]:
     """Table I's 150 training sets (the three policies' 50 trials) as one batch ``X, U``."""
     ds = [toy.generate(p, 150, trials=50, seed=toy.POLICIES.index(p)) for p in toy.POLICIES]
@@ -310,7 +393,22 @@ def main(argv=None) -> None:
     ap.add_argument("--table1-child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--seven-dof-child", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--targets-only", action="store_true", help="only issue 22's targets")
+    ap.add_argument("--profile", action="store_true", help="where the time goes: bench_profile.md")
     args = parse_args(ap, argv, threads=2)
+    if args.profile:
+        warm_up()
+        rows = profile()
+        write(
+            args.out or "bench_profile.md",
+            "# Where the time goes (issue 22)\n\n"
+            f"cProfile of the slow cases of `bench.md`'s speed targets, on {machine()} (the limit "
+            "cycle with one thread). Made by `python experiments/bench.py --profile`. Seconds "
+            "include the profiler's overhead (compare `bench.md`'s unprofiled seconds). Each "
+            "count column: calls (their cumulative seconds); the last, the functions (torch "
+            "operations included) with the most own time. cProfile sees function calls only: a "
+            "tensor operator (`@`, `*`) counts in its caller's own time.\n\n" + "\n".join(rows) + "\n",
+        )
+        return
     if args.seven_dof_child is not None:
         print(json.dumps(seven_dof_child(args.seven_dof_child)))
         return
