@@ -178,6 +178,17 @@ class Batch:
 # ----------------------------------------------------------------- planar arm (§IV-B)
 #: One data set of the planar arm: trajectories x steps (Table II and Fig. 5; paper §IV-B).
 ARM_N_TRAJ, ARM_N_STEPS = 50, 50
+#: the trajectory of every sample of one arm data set (validation by trajectory, ``groups=``)
+ARM_GROUPS = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
+
+
+def table2_data(arm, selection: str, ids) -> tuple[Batch, Batch]:
+    """Table II's training and test sets of the trials ``ids`` (seeds ``2i`` and ``2i + 1``)."""
+    train = Batch([arm.generate(selection, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
+    test = Batch([arm.generate(selection, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])
+    return train, test
+
+
 #: Table II's row names and its NPPE means (x 1e-2: learn a, learn lambda), the paper's.
 TABLE2_LABEL = {"xz": "Λ(x,z)", "xpsi": "Λ(x,ψ)", "zpsi": "Λ(z,ψ)"}
 TABLE2_PAPER_NPPE_MEAN = {"xz": (3.54, 0.30), "xpsi": (7.79, 0.32), "zpsi": (2.80, 0.24)}

@@ -24,15 +24,14 @@ from pathlib import Path
 
 import torch
 from _common import (
-    ARM_N_STEPS,
-    ARM_N_TRAJ,
+    ARM_GROUPS,
     TABLE2_LABEL,
     TABLE2_PAPER_NPPE_MEAN,
-    Batch,
     Timer,
     fmt,
     machine,
     parse_args,
+    table2_data,
     warm_up,
     write,
 )
@@ -64,7 +63,7 @@ def cache_key(args) -> str:
 def run(arm: PlanarArm, selection: str, trials: range, batch: int, cache: Path | None = None):
     """Both methods on ``trials`` of one task space; returns per-trial errors, ranks, seconds.
     With ``cache`` (a folder) finished batches are loaded from and saved to it."""
-    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS  # trajectory index of every sample
+    groups = ARM_GROUPS
 
     def phi(X):  # candidate rows: the task Jacobian, rows (x, z, psi)
         return arm.task(X)[1]
@@ -82,8 +81,7 @@ def run(arm: PlanarArm, selection: str, trials: range, batch: int, cache: Path |
                 seconds[key] += got["seconds"][key]
             print(f"  {selection} trials {ids.start}-{ids.stop - 1}: from {path}", flush=True)
             continue
-        train = Batch([arm.generate(selection, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
-        test = Batch([arm.generate(selection, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])
+        train, test = table2_data(arm, selection, ids)
         with Timer() as t1:
             ns = tc.learn_constraints(
                 train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups

@@ -24,12 +24,10 @@ from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
-from _common import (  # noqa: E402
-    ARM_N_STEPS,
-    ARM_N_TRAJ,
+from _common import (
+    ARM_GROUPS,  # noqa: E402
     TABLE2_LABEL,
     TABLE2_PAPER_NPPE_MEAN,
-    Batch,
     Timer,
     fmt,
     g,
@@ -37,6 +35,7 @@ from _common import (  # noqa: E402
     machine,
     parse_args,
     state_dependent_data,
+    table2_data,
     warm_up,
     write,
 )
@@ -84,13 +83,12 @@ def main(argv=None) -> None:
     args = parse_args(ap, argv, threads=2)
     warm_up()
     arm = PlanarArm()
-    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
+    groups = ARM_GROUPS
     rows = []
     with Timer() as total:
         for sel in PAPER_SELECTIONS:
             ids = range(args.trials)
-            train = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
-            test = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])
+            train, test = table2_data(arm, sel, ids)
             ns = learn_paper(train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups)
             U_ns = ns.null_space_component(train.X)
             noise = torch.randn(U_ns.shape, generator=torch.Generator().manual_seed(0), dtype=U_ns.dtype)

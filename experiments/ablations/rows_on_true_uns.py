@@ -25,17 +25,16 @@ import torch_constraints as tc
 from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
-from _common import (  # noqa: E402
-    ARM_N_STEPS,
-    ARM_N_TRAJ,
+from _common import (
+    ARM_GROUPS,  # noqa: E402
     TABLE2_LABEL,
     TABLE2_PAPER_NPPE_MEAN,
-    Batch,
     Timer,
     fmt,
     g,
     machine,
     parse_args,
+    table2_data,
     warm_up,
     write,
 )
@@ -48,13 +47,12 @@ def main(argv=None) -> None:
     args = parse_args(ap, argv, threads=2)
     warm_up()
     arm = PlanarArm()
-    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
+    groups = ARM_GROUPS
     rows = []
     with Timer() as total:
         for sel in PAPER_SELECTIONS:
             ids = range(args.trials)
-            train = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in ids])
-            test = Batch([arm.generate(sel, ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in ids])
+            train, test = table2_data(arm, sel, ids)
             common = dict(centres="kmeans", groups=groups)
             fits = [
                 tc.learn_constraints(train.X, train.U, ns_basis=100, max_rank=0, seed=s, **common)

@@ -18,17 +18,13 @@ import argparse
 import sys
 from pathlib import Path
 
-import torch
-
 import torch_constraints as tc
 from torch_constraints.systems import toy
 from torch_constraints.systems.planar_arm import PlanarArm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
-from _common import (  # noqa: E402
-    ARM_N_STEPS,
-    ARM_N_TRAJ,
-    Batch,
+from _common import (
+    ARM_GROUPS,  # noqa: E402
     Timer,
     evaluate,
     g,
@@ -36,6 +32,7 @@ from _common import (  # noqa: E402
     machine,
     machine_probe,
     parse_args,
+    table2_data,
     warm_up,
     write,
 )
@@ -60,9 +57,8 @@ def arm_step1(trials: int) -> list[str]:
     """Step 1 of Table II's first ``trials`` (x, z) trials (its data, seeds and options) under
     ``ARM_CONFIGS``: seconds of the batched call and test NNCE."""
     arm = PlanarArm()
-    groups = torch.arange(ARM_N_TRAJ * ARM_N_STEPS) // ARM_N_STEPS
-    train = Batch([arm.generate("xz", ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i) for i in range(trials)])
-    test = Batch([arm.generate("xz", ARM_N_TRAJ, ARM_N_STEPS, seed=2 * i + 1) for i in range(trials)])
+    groups = ARM_GROUPS
+    train, test = table2_data(arm, "xz", range(trials))
     rows, base = [], None
     for label, kw in ARM_CONFIGS:
         with Timer() as t:
