@@ -29,6 +29,7 @@ ABLATIONS = (
     "rows_on_true_uns",
     "sinusoidal_span",
     "step1_budget",
+    "table2_ensemble",
 )
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
