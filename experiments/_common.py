@@ -189,6 +189,15 @@ def table2_data(arm, selection: str, ids) -> tuple[Batch, Batch]:
     return train, test
 
 
+def table2_sets(trials: int):
+    """``(selection, train, test)`` per task space of Table II: its first ``trials`` trials."""
+    from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm  # kinematics: only here
+
+    arm = PlanarArm()
+    for sel in PAPER_SELECTIONS:
+        yield (sel, *table2_data(arm, sel, range(trials)))
+
+
 #: Table II's row names and its NPPE means (x 1e-2: learn a, learn lambda), the paper's.
 TABLE2_LABEL = {"xz": "Λ(x,z)", "xpsi": "Λ(x,ψ)", "zpsi": "Λ(z,ψ)"}
 TABLE2_PAPER_NPPE_MEAN = {"xz": (3.54, 0.30), "xpsi": (7.79, 0.32), "zpsi": (2.80, 0.24)}

@@ -21,7 +21,6 @@ import torch
 
 import torch_constraints as tc
 from torch_constraints.systems import toy
-from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
 from _common import (
@@ -35,7 +34,7 @@ from _common import (
     machine,
     parse_args,
     state_dependent_data,
-    table2_data,
+    table2_sets,
     warm_up,
     write,
 )
@@ -82,20 +81,18 @@ def main(argv=None) -> None:
     ap.add_argument("--trials", type=int, default=10)
     args = parse_args(ap, argv, threads=2)
     warm_up()
-    arm = PlanarArm()
-    groups = ARM_GROUPS
     rows = []
     with Timer() as total:
-        for sel in PAPER_SELECTIONS:
-            ids = range(args.trials)
-            train, test = table2_data(arm, sel, ids)
-            ns = learn_paper(train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=groups)
+        for sel, train, test in table2_sets(args.trials):
+            ns = learn_paper(train.X, train.U, ns_basis=100, centres="kmeans", max_rank=0, groups=ARM_GROUPS)
             U_ns = ns.null_space_component(train.X)
             noise = torch.randn(U_ns.shape, generator=torch.Generator().manual_seed(0), dtype=U_ns.dtype)
             for ridge in RIDGES:
                 fits = []
                 for u in (U_ns, U_ns * (1 + EPS * noise)):
-                    opts = dict(null_space_component=u, centres="kmeans", groups=groups, constraint_basis=50)
+                    opts = dict(
+                        null_space_component=u, centres="kmeans", groups=ARM_GROUPS, constraint_basis=50
+                    )
                     with Timer() as t:
                         model = learn_paper(train.X, train.U, row_ridge=ridge, **opts)
                     fits.append((model, t.seconds))

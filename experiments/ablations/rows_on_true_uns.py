@@ -22,7 +22,6 @@ from pathlib import Path
 import torch
 
 import torch_constraints as tc
-from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
 from _common import (
@@ -34,7 +33,7 @@ from _common import (
     g,
     machine,
     parse_args,
-    table2_data,
+    table2_sets,
     warm_up,
     write,
 )
@@ -46,14 +45,10 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", type=int, default=4, help="step-1 fits averaged (seeds 0..seeds-1)")
     args = parse_args(ap, argv, threads=2)
     warm_up()
-    arm = PlanarArm()
-    groups = ARM_GROUPS
     rows = []
     with Timer() as total:
-        for sel in PAPER_SELECTIONS:
-            ids = range(args.trials)
-            train, test = table2_data(arm, sel, ids)
-            common = dict(centres="kmeans", groups=groups)
+        for sel, train, test in table2_sets(args.trials):
+            common = dict(centres="kmeans", groups=ARM_GROUPS)
             fits = [
                 tc.learn_constraints(train.X, train.U, ns_basis=100, max_rank=0, seed=s, **common)
                 .null_space_component(train.X)

@@ -21,7 +21,6 @@ from pathlib import Path
 import torch
 
 import torch_constraints as tc
-from torch_constraints.systems.planar_arm import PAPER_SELECTIONS, PlanarArm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # experiments/: the shared _common.py
 from _common import (
@@ -33,7 +32,7 @@ from _common import (
     g,
     machine,
     parse_args,
-    table2_data,
+    table2_sets,
     warm_up,
     write,
 )
@@ -45,14 +44,10 @@ def main(argv=None) -> None:
     ap.add_argument("--members", type=int, default=6)
     args = parse_args(ap, argv, threads=2)
     warm_up()
-    arm = PlanarArm()
-    groups = ARM_GROUPS
     rows = []
     with Timer() as total:
-        for sel in PAPER_SELECTIONS:
-            ids = range(args.trials)
-            train, test = table2_data(arm, sel, ids)
-            common = dict(centres="kmeans", groups=groups)
+        for sel, train, test in table2_sets(args.trials):
+            common = dict(centres="kmeans", groups=ARM_GROUPS)
             members = []  # per seed: the batched model of all trials
             with Timer() as t:
                 for s in range(args.members):
@@ -64,9 +59,12 @@ def main(argv=None) -> None:
                         )
                     )
             single = tc.nppe(test.N, members[0].projection(test.X), test.pi, test.U)
-            ens = [tc.ConstraintEnsemble([m[i] for m in members]) for i in ids]
+            ens = [tc.ConstraintEnsemble([m[i] for m in members]) for i in range(args.trials)]
             e = torch.stack(
-                [tc.nppe(test.N[i], ens[i].projection(test.X[i]), test.pi[i], test.U[i]) for i in ids]
+                [
+                    tc.nppe(test.N[i], ens[i].projection(test.X[i]), test.pi[i], test.U[i])
+                    for i in range(args.trials)
+                ]
             )
             ok1 = (members[0].ranks == 2).double().mean()
             okE = torch.tensor([float(en.rank == 2) for en in ens]).mean()
