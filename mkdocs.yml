@@ -28,6 +28,7 @@ nav:
       - notebooks/02_three_link_arm.ipynb
       - notebooks/03_ar10_hand.ipynb
       - notebooks/04_your_own_data.ipynb
+      - notebooks/05_kuka_wiping.ipynb
   - Results: results.md
   - How it works: how_it_works.md
   - When a fit looks wrong: troubleshooting.md

@@ -1,6 +1,6 @@
 """Write the tutorial notebooks of ``notebooks/`` from their jupytext sources and execute them.
 
-    python notebooks/build.py              # all four: .py -> .ipynb, execute, save with outputs
+    python notebooks/build.py              # all of them: .py -> .ipynb, execute, save with outputs
     python notebooks/build.py 02 03        # only the notebooks whose names start with these
     python notebooks/build.py --no-execute # write the .ipynb without outputs
 

@@ -23,12 +23,14 @@ nbclient = pytest.importorskip("nbclient")
 pytest.importorskip("ipykernel")
 
 NB_DIR = Path(__file__).resolve().parents[1] / "notebooks"
-NAMES = ("01_quickstart_toy", "02_three_link_arm", "03_ar10_hand", "04_your_own_data")
+NAMES = ("01_quickstart_toy", "02_three_link_arm", "03_ar10_hand", "04_your_own_data", "05_kuka_wiping")
+#: notebooks that read a robot of pybullet_data (the optional extra "robots")
+NEEDS_PYBULLET = ("05_kuka_wiping",)
 #: per cell; the notebooks take well under a minute in all on a 2-core CPU
 CELL_TIMEOUT = 240
 
 
-def test_the_four_notebooks_and_their_sources_exist():
+def test_the_notebooks_and_their_sources_exist():
     assert sorted(p.stem for p in NB_DIR.glob("[0-9][0-9]_*.ipynb")) == list(NAMES)
     assert sorted(p.stem for p in NB_DIR.glob("[0-9][0-9]_*.py")) == list(NAMES)
 
@@ -53,6 +55,10 @@ def test_committed_notebook_matches_source_and_has_outputs(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_notebook_executes(name, tmp_path, monkeypatch):
+    if name in NEEDS_PYBULLET:
+        pytest.importorskip(
+            "pybullet_data", reason='the KUKA iiwa comes with pybullet: pip install -e ".[robots]"'
+        )
     monkeypatch.setenv("OMP_NUM_THREADS", "1")  # inherited by the kernel
     copy = tmp_path / f"{name}.ipynb"
     copy.write_bytes((NB_DIR / f"{name}.ipynb").read_bytes())
