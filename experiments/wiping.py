@@ -89,8 +89,9 @@ def main(argv=None) -> None:
         f"demonstrations). NPPE (eq. 14) absolute, on the test demonstrations. Made by "
         f"`python experiments/wiping.py` ({machine()}).",
         "",
-        "| algorithm | ranks (count) | correct | NPPE mean | NPPE median | s / fit |",
-        "|---|---|---|---|---|---|",
+        "| algorithm | ranks (count) | correct | flagged ambiguous | wrong and not flagged "
+        "| NPPE mean | NPPE median | s / fit |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, kw in (("Algorithm 1 (Jacobian rows)", dict(features=features)), ("Algorithm 2", {})):
         with Timer() as t:
@@ -99,9 +100,12 @@ def main(argv=None) -> None:
         e = torch.stack([tc.nppe(te.N, model[i].projection(te.X), te.pi, te.U) for i, te in enumerate(tests)])
         hist = ", ".join(f"{r}: {int((ranks == r).sum())}" for r in ranks.unique().tolist())
         ok = 100 * float((ranks == 3).double().mean())
+        amb = model.train_info.ambiguous
+        amb = torch.zeros_like(ranks, dtype=torch.bool) if amb is None else amb.cpu()
+        silent = int(((ranks != 3) & ~amb).sum())
         lines.append(
-            f"| {name} | {hist} | {ok:.0f}% | {g(e.mean())} | {g(e.median())} "
-            f"| {t.seconds / len(ranks):.1f} |"
+            f"| {name} | {hist} | {ok:.0f}% | {int(amb.sum())} of {len(ranks)} | {silent} "
+            f"| {g(e.mean())} | {g(e.median())} | {t.seconds / len(ranks):.1f} |"
         )
         print(lines[-1])
     lines += [

@@ -171,11 +171,12 @@ print(f"Algorithm 1 on the true u_ns: rank {given.rank}, test NPPE {float(e):.2e
 # %% [markdown]
 # **What this shows.** The library reads a robot description written by others and gives
 # correct Jacobians (finite differences agree to ~1e-10). On these demonstrations neither
-# algorithm finds rank 3. Algorithm 2 says so (`AmbiguousRankWarning`,
-# `model.train_info.ambiguous`); Algorithm 1's rank 5 on this trial comes *without* a warning
-# (over the 10 trials of `wiping.md` the flags fire on 9), so check the rank against what you
-# know of the task. Given the true $u_{ns}$, Algorithm 1 recovers the constraint exactly: what
-# these data lack is task motion that varies enough between demonstrations for step 1 to
-# separate it from the null-space motion (demonstrations that start off the surface, or a wider
-# range of gains and stand-offs). The design notes, "Algorithm 1 by subsets", give the
-# measurements.
+# algorithm finds rank 3, and both say so (`AmbiguousRankWarning`, `model.train_info.ambiguous`):
+# Algorithm 1 because its candidate-row subsets read no clear rank and the rows it fell back on
+# leave a null space of two or more dimensions, where step 1's $\tilde u_{ns}$ is not determined;
+# Algorithm 2 because its held-out reading has no clear gap. The flags say what the returned rank
+# is worth; the rank itself is the most likely one, not the truth. Given the true $u_{ns}$,
+# Algorithm 1 recovers the constraint exactly: what these data lack is task motion that varies
+# enough between demonstrations for step 1 to separate it from the null-space motion
+# (demonstrations that start off the surface, or a wider range of gains and stand-offs). The
+# design notes, "Algorithm 1 by subsets", give the measurements.

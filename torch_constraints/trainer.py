@@ -146,8 +146,9 @@ class Trainer:
             (method='joint')"). With candidate rows
             (Alg. 1): :class:`~torch_constraints.learn.subsets.SubsetRows` — the fewest
             candidate rows ``T`` whose ``N_T(x) u`` (eq. 3: ``u_ns`` exactly, given the rows) is
-            predictable held out; where that reading is clear it replaces the paper's fit
-            (design notes, "Algorithm 1 by subsets"). With a given ``u_ns`` or ``max_rank=0``
+            predictable held out; where that reading is clear it replaces the paper's fit,
+            elsewhere the paper's fit stands with its rank flagged ambiguous (design notes,
+            "Algorithm 1 by subsets"). With a given ``u_ns`` or ``max_rank=0``
             the paper's steps run as written.
         refine: ``"none"`` (default: Algorithm 2 as written) or ``"eq10"``: after the rank is
             chosen, every problem whose kept rows are all constant (Alg. 2, ``u_ns`` learnt by
@@ -650,6 +651,12 @@ class Trainer:
         info = fit.info
         info.method = "joint"
         info.closed_form = todo
+        # where the subsets read nothing clearly, the paper's rows rest on step 1's u_ns, which
+        # eq. (6) determines only for a one-dimensional null space: the data do not decide
+        # their rank (design notes, "Algorithm 1 by subsets")
+        loose = ~todo
+        if info.ambiguous is not None or bool(loose.any()):
+            info.ambiguous = loose if info.ambiguous is None else info.ambiguous | loose
         if not bool(todo.any()):
             return fit
         if info.choice is not None:

@@ -55,11 +55,31 @@ def test_unclear_reading_keeps_the_paper_fit(arm):
     tr = arm.generate("xz", 10, 20, seed=0)
     U = tr.u_ns + 0.03 * tr.u_ns.std() * torch.randn(tr.U.shape, generator=g, dtype=DT)
     kw = dict(groups=tr.traj, features=lambda q: arm.task(q)[1], ns_basis=9, constraint_basis=4, max_iter=20)
-    joint = tc.learn_constraints(tr.X, U, **kw)
+    with pytest.warns(tc.AmbiguousRankWarning):  # an unclear reading is flagged
+        joint = tc.learn_constraints(tr.X, U, **kw)
     paper = tc.learn_constraints(tr.X, U, method="paper", **kw)
     assert not bool(joint.train_info.closed_form[0])
     assert joint.rank == paper.rank
     assert torch.equal(joint.projection(tr.X), paper.projection(tr.X))
+
+
+def test_unclear_readings_are_flagged(arm):
+    """Where the subsets read nothing clearly the paper's rows stand on step 1's u_ns, which
+    eq. (6) determines only for a 1-D null space: flagged, with one AmbiguousRankWarning. Task x
+    (a 2-D null space) under 10 % noise: the paper's rows have rank 1; under 3 % noise rank 2,
+    a wrong rank that a rule on the rows' own null space would not flag."""
+    tr = arm.generate("x", 10, 20, seed=0)
+    kw = dict(groups=tr.traj, features=lambda q: arm.task(q)[1], ns_basis=9, constraint_basis=4, max_iter=20)
+    for level, rank in ((0.1, 1), (0.03, 2)):
+        g = torch.Generator().manual_seed(0)
+        U = tr.U + level * tr.U.std() * torch.randn(tr.U.shape, generator=g, dtype=DT)
+        with pytest.warns(tc.AmbiguousRankWarning):
+            m = tc.learn_constraints(tr.X, U, **kw)
+        assert not bool(m.train_info.closed_form[0]) and m.rank == rank
+        assert m.train_info.ambiguous.tolist() == [True]
+    clear = tc.learn_constraints(tr.X, tr.U, **kw)  # noise-free: a clear reading, no flag
+    amb = clear.train_info.ambiguous
+    assert bool(clear.train_info.closed_form[0]) and (amb is None or not bool(amb[0]))
 
 
 def test_batched_reading_is_each_problems_own(arm):
@@ -99,9 +119,10 @@ def test_a_clear_batch_skips_step_1(arm, monkeypatch):
     clear = arm.generate("x", 12, 25, seed=2)
     noisy = clear.u_ns + 0.03 * clear.u_ns.std() * torch.randn(clear.U.shape, generator=g, dtype=DT)
     feats = lambda q: arm.task(q)[1]  # noqa: E731
-    both = tc.learn_constraints(
-        torch.stack([clear.X, clear.X]), torch.stack([clear.U, noisy]), groups=clear.traj, features=feats
-    )
+    with pytest.warns(tc.AmbiguousRankWarning, match=r"1 of 2 problem\(s\) \(1\)"):  # the noisy one
+        both = tc.learn_constraints(
+            torch.stack([clear.X, clear.X]), torch.stack([clear.U, noisy]), groups=clear.traj, features=feats
+        )
     assert both.train_info.closed_form.tolist() == [True, False]
     calls = []
     real = trainer_module.Trainer._fit
