@@ -147,8 +147,9 @@ class Trainer:
             (Alg. 1): :class:`~torch_constraints.learn.subsets.SubsetRows` — the fewest
             candidate rows ``T`` whose ``N_T(x) u`` (eq. 3: ``u_ns`` exactly, given the rows) is
             predictable held out; where that reading is clear it replaces the paper's fit,
-            elsewhere the paper's fit stands with its rank flagged ambiguous (design notes,
-            "Algorithm 1 by subsets"). With a given ``u_ns`` or ``max_rank=0``
+            elsewhere the paper's fit stands, its rank flagged ambiguous where its rows leave a
+            null space of >= 2 dimensions or keep every candidate (design notes, "Algorithm 1
+            by subsets"). With a given ``u_ns`` or ``max_rank=0``
             the paper's steps run as written.
         refine: ``"none"`` (default: Algorithm 2 as written) or ``"eq10"``: after the rank is
             chosen, every problem whose kept rows are all constant (Alg. 2, ``u_ns`` learnt by
@@ -652,9 +653,11 @@ class Trainer:
         info.method = "joint"
         info.closed_form = todo
         # where the subsets read nothing clearly, the paper's rows rest on step 1's u_ns, which
-        # eq. (6) determines only for a one-dimensional null space: the data do not decide
-        # their rank (design notes, "Algorithm 1 by subsets")
-        loose = ~todo
+        # eq. (6) determines only for a one-dimensional null space: their rank is not decided
+        # where they leave more, or keep every candidate row (eq. 12's answer where u_ns misses
+        # null motion the candidates span) (design notes, "Algorithm 1 by subsets")
+        n_rows = fit.constraint.active.sum(1)
+        loose = ~todo & ((Q - n_rows >= 2) | (n_rows == R))
         if info.ambiguous is not None or bool(loose.any()):
             info.ambiguous = loose if info.ambiguous is None else info.ambiguous | loose
         if not bool(todo.any()):

@@ -3,6 +3,8 @@ candidate-row subsets whose ``N_T u`` is predictable held out, no step-1 estimat
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
 import torch
 
@@ -55,28 +57,31 @@ def test_unclear_reading_keeps_the_paper_fit(arm):
     tr = arm.generate("xz", 10, 20, seed=0)
     U = tr.u_ns + 0.03 * tr.u_ns.std() * torch.randn(tr.U.shape, generator=g, dtype=DT)
     kw = dict(groups=tr.traj, features=lambda q: arm.task(q)[1], ns_basis=9, constraint_basis=4, max_iter=20)
-    with pytest.warns(tc.AmbiguousRankWarning):  # an unclear reading is flagged
-        joint = tc.learn_constraints(tr.X, U, **kw)
+    joint = tc.learn_constraints(tr.X, U, **kw)
     paper = tc.learn_constraints(tr.X, U, method="paper", **kw)
     assert not bool(joint.train_info.closed_form[0])
     assert joint.rank == paper.rank
     assert torch.equal(joint.projection(tr.X), paper.projection(tr.X))
 
 
-def test_unclear_readings_are_flagged(arm):
+def test_unclear_readings_with_a_loose_null_space_are_flagged(arm):
     """Where the subsets read nothing clearly the paper's rows stand on step 1's u_ns, which
-    eq. (6) determines only for a 1-D null space: flagged, with one AmbiguousRankWarning. Task x
-    (a 2-D null space) under 10 % noise: the paper's rows have rank 1; under 3 % noise rank 2,
-    a wrong rank that a rule on the rows' own null space would not flag."""
+    eq. (6) determines only for a 1-D null space: flagged (one AmbiguousRankWarning) where they
+    leave a null space of >= 2 dimensions. Task x (a 2-D null space) under 10 % noise: rank 1,
+    flagged. Under 3 % noise the paper's rows have rank 2 (true 1) and a 1-D null space, which
+    this rule cannot tell from a right answer: not flagged (a known limit)."""
     tr = arm.generate("x", 10, 20, seed=0)
     kw = dict(groups=tr.traj, features=lambda q: arm.task(q)[1], ns_basis=9, constraint_basis=4, max_iter=20)
-    for level, rank in ((0.1, 1), (0.03, 2)):
+    for level, rank, flagged in ((0.1, 1, True), (0.03, 2, False)):
         g = torch.Generator().manual_seed(0)
         U = tr.U + level * tr.U.std() * torch.randn(tr.U.shape, generator=g, dtype=DT)
-        with pytest.warns(tc.AmbiguousRankWarning):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             m = tc.learn_constraints(tr.X, U, **kw)
+        amb = m.train_info.ambiguous
         assert not bool(m.train_info.closed_form[0]) and m.rank == rank
-        assert m.train_info.ambiguous.tolist() == [True]
+        assert (amb is not None and bool(amb[0])) == flagged
+        assert sum(isinstance(w.message, tc.AmbiguousRankWarning) for w in caught) == int(flagged)
     clear = tc.learn_constraints(tr.X, tr.U, **kw)  # noise-free: a clear reading, no flag
     amb = clear.train_info.ambiguous
     assert bool(clear.train_info.closed_form[0]) and (amb is None or not bool(amb[0]))
