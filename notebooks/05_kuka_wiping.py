@@ -56,14 +56,10 @@ from torch_constraints.systems.wiping import WipingArm
 # %%
 def fd_jacobian(chain, q, h=1e-6):
     """Central differences of the tool position (rows v) at ``q (7,)``: ``(3, 7)``."""
-    cols = []
-    for i in range(q.numel()):
-        dq = torch.zeros_like(q)
-        dq[i] = h
-        p_plus = chain.transforms(q + dq)[0, 0, :3, 3]
-        p_minus = chain.transforms(q - dq)[0, 0, :3, 3]
-        cols.append((p_plus - p_minus) / (2 * h))
-    return torch.stack(cols, -1)
+    step = h * torch.eye(q.numel(), dtype=q.dtype)
+    p = chain.transforms(torch.cat([q + step, q - step]))[:, 0, :3, 3]  # one batched FK call
+    plus, minus = p.chunk(2)
+    return ((plus - minus) / (2 * h)).T
 
 
 for name in ("kuka_iiwa", "franka_panda"):

@@ -658,7 +658,7 @@ class Trainer:
         # null motion the candidates span) (design notes, "Algorithm 1 by subsets")
         n_rows = fit.constraint.active.sum(1)
         loose = ~todo & ((Q - n_rows >= 2) | (n_rows == R))
-        if info.ambiguous is not None or bool(loose.any()):
+        if bool(loose.any()):
             info.ambiguous = loose if info.ambiguous is None else info.ambiguous | loose
         if not bool(todo.any()):
             return fit
