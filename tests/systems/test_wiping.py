@@ -90,3 +90,55 @@ def test_one_plane_per_demonstration(arm):
         torch.testing.assert_close(
             A[:, 0], plane.normal @ arm.tool(d.X[d.traj == k])[2][:, :3], rtol=0, atol=1e-14
         )
+
+
+def test_the_replay_task_reproduces_the_demonstrations_under_the_true_constraint(arm, data):
+    """task_fn with target 0: form (a) with Lam = W and form (b) with the true N both give
+    A⁺b + Nπ, the observed u (gain and stand-off of the demonstration)."""
+    from torch_constraints import control
+
+    plane = data.planes[0]
+    home = arm.home(plane)
+    zero = torch.zeros(6, dtype=torch.float64)
+    W = plane.weights()
+
+    def N_true(q):
+        A = W @ arm.tool(q)[2]
+        return torch.eye(7, dtype=q.dtype) - torch.linalg.pinv(A) @ A
+
+    for k in range(2):
+        task = arm.task_fn(plane, float(data.standoff[k]))
+        pi = arm.null_policy_fn(plane, home)
+        gain = float(data.gain[k])
+        X, U = data.X[data.traj == k], data.U[data.traj == k]
+        fa = control.selection_policy(W, task, zero, gain, pi)
+        fb = control.projected_policy(N_true, task, zero, gain, pi)
+        torch.testing.assert_close(fa(X), U, rtol=0, atol=1e-12)
+        torch.testing.assert_close(fb(X), U, rtol=0, atol=1e-12)
+
+
+def test_a_moved_plane_keeps_its_constraint_rows():
+    plane = Plane.tilted(0.2, 0.1, (0.5, 0.0, 0.3))
+    moved = plane.moved(0.015, (0.01, -0.02), 0.07)
+    torch.testing.assert_close(moved.weights(), plane.weights(), rtol=0, atol=0)
+    torch.testing.assert_close(moved.point - plane.point, 0.015 * plane.normal, rtol=0, atol=1e-15)
+    in_plane = moved.centre - moved.point
+    assert abs(float(in_plane @ plane.normal)) < 1e-15
+    assert moved.radius == 0.07
+
+
+def test_surface_normal_of_rows_that_span_the_true_ones(arm, data):
+    """The normal is read off any basis of W's row space, and off A J⁺ (Algorithm 2's rows)."""
+    from torch_constraints.systems.wiping import surface_normal
+
+    plane = data.planes[0]
+    W = plane.weights()
+    Rot = torch.linalg.qr(torch.randn(3, 3, generator=torch.Generator().manual_seed(0), dtype=W.dtype))[0]
+    J = arm.tool(data.X[:4])[2]
+    A = (Rot @ W) @ J  # rotated rows in joint space
+    for Lam in (W, Rot @ W, A @ torch.linalg.pinv(J)):
+        n = surface_normal(Lam)
+        assert float(torch.abs(n @ plane.normal).min()) > 1 - 1e-12
+    # one row with an angular part: its linear part
+    row = torch.cat([plane.e1, plane.e2])[None]
+    torch.testing.assert_close(surface_normal(row).abs(), plane.e1.abs(), rtol=0, atol=1e-14)

@@ -33,7 +33,7 @@ from torch import Tensor
 from ._euler import as_generator
 from ._record import NpzMixin
 
-__all__ = ["Plane", "WipingData", "WipingArm"]
+__all__ = ["Plane", "WipingData", "WipingArm", "surface_normal"]
 
 #: a nominal configuration of the iiwa above a table in front of it (radians)
 NOMINAL_Q = (0.0, 0.6, 0.0, -1.4, 0.0, 1.1, 0.0)
@@ -70,6 +70,25 @@ class Plane:
         """``W (3, 6)``: the rows of ``[v; w]`` that the constraint fixes."""
         z = torch.zeros(3, dtype=torch.float64)
         return torch.stack([torch.cat([self.normal, z]), torch.cat([z, self.e1]), torch.cat([z, self.e2])])
+
+    def moved(self, offset: float, centre_offset=(0.0, 0.0), radius: float | None = None) -> Plane:
+        """The same orientation (so the same constraint ``W``) shifted ``offset`` along the
+        normal, with a new wiping circle ``centre_offset`` along ``(e1, e2)`` from the moved
+        point (``radius``: default the same)."""
+        p = self.point + offset * self.normal
+        c = p + centre_offset[0] * self.e1 + centre_offset[1] * self.e2
+        return Plane(p, self.normal, self.e1, self.e2, c, self.radius if radius is None else float(radius))
+
+
+def surface_normal(Lam: Tensor) -> Tensor:
+    """The surface normal ``(..., 3)`` (unit, sign arbitrary) that rows ``Lam (..., S, 6)`` of the
+    tool twist ``[v; w]`` constrain: the linear part of the row-space direction with the least
+    angular part (for the true ``W`` its first row, ``(n, 0)``). For a learnt selection ``Lam``
+    (Algorithm 1) or ``A~ J^+`` (Algorithm 2), of full row rank ``S >= 1``."""
+    Qr = torch.linalg.svd(Lam.transpose(-1, -2), full_matrices=False)[0]  # row-space basis (6, S)
+    y = torch.linalg.svd(Qr[..., 3:, :], full_matrices=True)[2][..., -1, :]  # least angular part
+    v = (Qr[..., :3, :] @ y[..., None])[..., 0]
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-300)
 
 
 @dataclass
@@ -169,6 +188,25 @@ class WipingArm:
         Jv = J[:, :3]
         G = Jv @ Jv.transpose(1, 2) + 1e-4 * torch.eye(3, dtype=q.dtype)
         return (Jv.transpose(1, 2) @ torch.linalg.solve(G, v[..., None]))[..., 0] + self.centring * (home - q)
+
+    # -- replay (torch_constraints.control)
+    def task_fn(self, plane: Plane, standoff: float = 0.0):
+        """``q (M, 7) -> (r (M, 6), J (M, 6, 7))`` for :mod:`torch_constraints.control` with
+        target 0: ``r = ((n.(p - c) - d) n, -w_err)``, so the task error ``e = -r`` is the
+        twist that :meth:`task_policy` asks for, ``W e = b / k``. Form (a) with ``Lam = W`` and
+        form (b) with the true ``N`` both give ``A^+ b`` (``J J^+ = I``)."""
+
+        def fn(q: Tensor) -> tuple[Tensor, Tensor]:
+            p, z, J = self.tool(q)
+            dist = (p - plane.point) @ plane.normal - standoff
+            w_err = torch.linalg.cross(z, -plane.normal.expand_as(z))
+            return torch.cat([dist[:, None] * plane.normal, -w_err], -1), J
+
+        return fn
+
+    def null_policy_fn(self, plane: Plane, home: Tensor):
+        """``q (M, 7) -> pi (M, 7)``: :meth:`null_policy` for one surface and home pose."""
+        return lambda q: self.null_policy(q, [plane], torch.zeros(q.shape[0], dtype=torch.long), home)
 
     # -- data
     def generate(
