@@ -71,7 +71,9 @@ def learn_constraints(
         solver: ``"lm"``, ``"lbfgs"`` or a :class:`~torch_constraints.solvers.Solver`.
         groups: optional ``(N,)`` integer labels of the points, e.g. the trajectory of each
             sample: model selection then holds out whole groups. Recommended for trajectory
-            data (neighbouring samples of one trajectory look alike to a random split).
+            data (neighbouring samples of one trajectory look alike to a random split);
+            without it, data in trajectory order get their rank flagged ambiguous with an
+            :class:`~torch_constraints.AmbiguousRankWarning` that asks for ``groups``.
         seed: seeds every random choice; the same seed gives the same model.
         dtype, device: of the computation (inputs are converted).
         log_dir: write tensorboard logs to the run folder ``log_dir/run_name`` (see

@@ -28,7 +28,7 @@ from .learn.refine import JointRefit, hat_basis, lstsq_weights
 from .learn.residuals import NullSpaceResidual
 from .learn.rows import RowData, RowFitter, RowModel
 from .learn.selection import RowSelection, merge
-from .learn.splits import selection_points, split_masks
+from .learn.splits import ordered_like_trajectories, selection_points, split_masks
 from .learn.step1 import Step1, normalise
 from .learn.subsets import MAX_SUBSETS, SubsetFit, SubsetRows, n_subsets
 from .models import ConstraintModel, NullSpaceComponent
@@ -117,7 +117,10 @@ class Trainer:
         groups: optional ``(N,)`` integer labels (e.g. the trajectory of each point): the
             held-out points of every model selection are then whole groups. Use it for
             trajectory data: neighbours in time look alike, so a random split rewards fits of
-            ``u`` itself as ``u_ns`` (design notes, "Validation by groups").
+            ``u`` itself as ``u_ns`` (design notes, "Validation by groups"). Without it, problems
+            whose states and actions are in trajectory order
+            (:func:`~torch_constraints.learn.splits.ordered_like_trajectories`) are flagged
+            ambiguous, with a warning that asks for ``groups`` (unless ``u_ns`` is given).
         seed: seeds k-means, restarts and the validation split.
         progress: show tqdm bars: step 1's final solve, rank steps and the iterations of every
             final row solve.
@@ -316,9 +319,11 @@ class Trainer:
         n = n_workers(self.workers, X)
         # a given u_ns removes eq. (6)'s ambiguity, the joint method's reason: the paper's rows
         fit = self._fit_joint if self.method == "joint" and U_ns is None else self._fit
+        # trajectories without groups: held-out points have training neighbours in time
+        ordered = ordered_like_trajectories(X, U) if self.groups is None and U_ns is None else None
         if n == 1:
             recorder = Recorder(X.shape[0], self.progress, live=live)
-            return _warn_ambiguous(fit(stages, X, U, Phi, features, U_ns, M_ns, recorder))
+            return _warn_ambiguous(fit(stages, X, U, Phi, features, U_ns, M_ns, recorder), ordered)
         pick = lambda t, idx: None if t is None else t[idx]  # noqa: E731
 
         def part(i: int, idx: Tensor) -> Fit:  # only the first part shows progress bars
@@ -333,7 +338,7 @@ class Trainer:
                 Recorder(len(idx), self.progress and i == 0, live=None if live is None else live.part(idx)),
             )
 
-        return _warn_ambiguous(run_split(part, X.shape[0], n, X.device))
+        return _warn_ambiguous(run_split(part, X.shape[0], n, X.device), ordered)
 
     def _max_rank(self, R: int, Q: int) -> int:
         S_max = self.max_rank if self.max_rank is not None else min(R, Q)
@@ -758,14 +763,39 @@ def _flag_disputed(fit: Fit, cf: ConstantFit, S_max: int) -> Fit:
     return fit
 
 
-def _warn_ambiguous(fit: Fit) -> Fit:
-    """One warning naming the problems whose rank the data do not clearly decide."""
+def _shown(mask: Tensor) -> tuple[int, str]:
+    idx = mask.nonzero().squeeze(1).tolist()
+    return len(idx), ", ".join(map(str, idx[:10])) + (", ..." if len(idx) > 10 else "")
+
+
+def _warn_ambiguous(fit: Fit, ordered: Tensor | None = None) -> Fit:
+    """One warning naming the problems whose rank the data do not clearly decide, and one for
+    the problems whose points are in trajectory order without ``groups`` (``ordered (B,)``,
+    :func:`~torch_constraints.learn.splits.ordered_like_trajectories`): their held-out readings
+    do not test the method's assumption, so their rank is ambiguous too."""
     amb = fit.info.ambiguous
-    if amb is not None and bool(amb.any()):
-        idx = amb.nonzero().squeeze(1).tolist()
-        shown = ", ".join(map(str, idx[:10])) + (", ..." if len(idx) > 10 else "")
+    if ordered is not None and bool(ordered.any()):
+        if amb is None:
+            amb = torch.zeros_like(ordered)
+        ordered = ordered.to(amb.device)
+        n, shown = _shown(ordered)
         warnings.warn(
-            f"the data do not clearly decide the rank of {len(idx)} of {len(amb)} problem(s) "
+            f"the points of {n} of {len(amb)} problem(s) ({shown}) are in trajectory order "
+            "(consecutive states far closer than the data's spread) and no groups= were given: "
+            "the held-out points of model selection are then neighbours in time of training "
+            "points, which predict the task motion as well as the null-space motion, so these "
+            "data as given do not decide the rank. Pass groups= (each point's trajectory) with "
+            "several trajectories whose task motion differs at the same states (the method's "
+            "assumption, §III).",
+            AmbiguousRankWarning,
+            stacklevel=4,
+        )
+        fit.info.ambiguous = amb = amb | ordered
+        amb = amb & ~ordered
+    if amb is not None and bool(amb.any()):
+        n, shown = _shown(amb)
+        warnings.warn(
+            f"the data do not clearly decide the rank of {n} of {len(amb)} problem(s) "
             f"({shown}): what the state predicts of the motion has no clear gap by rank "
             "(train_info.predictability, train_info.heldout_share); the rank returned is the "
             "most likely one. More data, "

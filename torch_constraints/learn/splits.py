@@ -15,7 +15,32 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-__all__ = ["split_masks", "folds", "selection_points", "subset", "at_points"]
+__all__ = ["split_masks", "folds", "selection_points", "subset", "at_points", "ordered_like_trajectories"]
+
+#: :func:`ordered_like_trajectories`: consecutive states and actions this much closer than
+#: points half the data apart (medians), and at least this many points to judge (independent
+#: points in one dimension come below the ratio in 0.4 % of 16-point sets, 0 of 20 000 at 30)
+TRAJECTORY_RATIO, TRAJECTORY_MIN_POINTS = 0.3, 20
+
+
+def _consecutive_ratio(Y: Tensor) -> Tensor:
+    N = Y.shape[1]
+    step = (Y[:, 1:] - Y[:, :-1]).norm(dim=-1).median(1).values
+    far = (Y - Y.roll(N // 2, dims=1)).norm(dim=-1).median(1).values
+    return step / far.clamp_min(torch.finfo(Y.dtype).tiny)
+
+
+def ordered_like_trajectories(X: Tensor, U: Tensor) -> Tensor:
+    """Whether the observations of each problem (``X (B, N, P)``, ``U (B, N, Q)``) are in
+    trajectory order ``(B,)``: consecutive states *and* consecutive actions are closer than
+    :data:`TRAJECTORY_RATIO` of points half the data apart (medians). Without ``groups`` the
+    held-out points of such data are neighbours in time of training points, which predict the
+    task motion as well as the null-space motion, so held-out readings do not test §III's
+    assumption (``b`` varies between the observations at a state)."""
+    B, N, _ = X.shape
+    if N < TRAJECTORY_MIN_POINTS:
+        return torch.zeros(B, dtype=torch.bool, device=X.device)
+    return (_consecutive_ratio(X) < TRAJECTORY_RATIO) & (_consecutive_ratio(U) < TRAJECTORY_RATIO)
 
 
 def _val_orders(N: int, seed: int, groups: Tensor | None) -> Tensor:
