@@ -142,3 +142,28 @@ def test_surface_normal_of_rows_that_span_the_true_ones(arm, data):
     # one row with an angular part: its linear part
     row = torch.cat([plane.e1, plane.e2])[None]
     torch.testing.assert_close(surface_normal(row).abs(), plane.e1.abs(), rtol=0, atol=1e-14)
+
+
+def test_a_small_fit_given_the_true_u_ns_recovers_rank_3_and_the_normal(arm, data):
+    """Algorithm 1 on 4 demonstrations with the true u_ns handed in (step 1 is what the wiping
+    data do not decide, issue 23): rank 3 and the surface normal; the replay then follows the
+    true one."""
+    import torch_constraints as tc
+    from torch_constraints import control
+    from torch_constraints.systems import robots
+    from torch_constraints.systems.wiping import surface_normal
+
+    features = tc.JacobianRows(robots.urdf_file("kuka_iiwa"), "lbr_iiwa_link_7")
+    m = tc.learn_constraints(
+        data.X, data.U, features=features, groups=data.traj, null_space_component=data.u_ns
+    )
+    assert m.rank == 3
+    plane = data.planes[0]
+    n = surface_normal(m.selection(data.X[:5]))
+    assert float((n @ plane.normal).abs().min()) > 1 - 1e-9
+    moved = plane.moved(0.01, (0.02, 0.0), 0.06)
+    home = arm.home(moved)
+    task, pi, zero = arm.task_fn(moved), arm.null_policy_fn(moved, home), torch.zeros(6, dtype=torch.float64)
+    true = control.rollout(home, control.selection_policy(moved.weights(), task, zero, 2.0, pi), 10, 0.05)
+    learnt = control.rollout(home, control.selection_policy(m, task, zero, 2.0, pi), 10, 0.05)
+    torch.testing.assert_close(learnt, true, rtol=0, atol=1e-8)

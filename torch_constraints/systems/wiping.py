@@ -217,12 +217,14 @@ class WipingArm:
         seed: int | torch.Generator | None = 0,
         plane: Plane | None = None,
         per_demo_planes: bool = False,
+        start_spread: float = 0.05,
+        max_standoff: float = 0.02,
     ) -> WipingData:
         """``n_demos`` demonstrations of ``n_steps`` Euler steps of ``dt``, starting within
-        0.05 rad of the home pose on the surface. One surface for all (``plane``, or drawn:
-        roll and pitch within ±30°), or with ``per_demo_planes`` one drawn per demonstration
-        (its own wiping centre too). Gains in [1, 3] and stand-offs in [0, 0.02] m per
-        demonstration."""
+        ``start_spread`` rad (per joint) of the home pose on the surface. One surface for all
+        (``plane``, or drawn: roll and pitch within ±30°), or with ``per_demo_planes`` one drawn
+        per demonstration (its own wiping centre too). Gains in [1, 3] and stand-offs in
+        [0, ``max_standoff``] m per demonstration."""
         gen = as_generator(seed)
 
         def u(k: int) -> Tensor:
@@ -240,10 +242,10 @@ class WipingArm:
             one = plane if plane is not None else draw()
             planes = [one] * n_demos
         gain = 1.0 + 2.0 * u(n_demos)
-        standoff = 0.02 * u(n_demos)
+        standoff = max_standoff * u(n_demos)
         homes = {id(p): self.home(p) for p in planes}
         home = torch.stack([homes[id(p)] for p in planes])
-        q = home + 0.05 * (2 * torch.rand(n_demos, 7, generator=gen, dtype=torch.float64) - 1)
+        q = home + start_spread * (2 * torch.rand(n_demos, 7, generator=gen, dtype=torch.float64) - 1)
         W = torch.stack([p.weights() for p in planes])  # (n_demos, 3, 6)
         idx = torch.arange(n_demos)
         qs, recs = [q], []
