@@ -24,7 +24,8 @@
 #
 # This notebook: load the robot and check its Jacobian → the wiping data satisfy
 # $u = A^+b + N\pi$ with rank $A = 3$ → learn with Algorithm 1 (the tool's Jacobian rows as
-# candidates) and Algorithm 2 → the library's answer, and why these data do not decide the rank.
+# candidates) and Algorithm 2 → the library's answer, and why these data do not decide the rank
+# → the replay of an unseen wiping circle through the learnt constraint.
 # One trial (12 + 12 demonstrations × 40 steps); the 10-trial experiment is
 # [`experiments/results/wiping.md`](../experiments/results/wiping.md).
 
@@ -41,6 +42,7 @@ import torch_constraints as tc
 plt.rcParams.update({"figure.dpi": 72, "font.size": 9})
 torch.set_printoptions(precision=4)
 
+from torch_constraints import control
 from torch_constraints.systems import robots
 from torch_constraints.systems.wiping import WipingArm
 
@@ -165,6 +167,44 @@ e = tc.nppe(test.N, given.projection(test.X), test.pi, test.U)
 print(f"Algorithm 1 on the true u_ns: rank {given.rank}, test NPPE {float(e):.2e} ({time.time() - t0:.0f} s)")
 
 # %% [markdown]
+# ## Replaying an unseen wiping circle
+#
+# A learnt constraint is for running *new* tasks (the paper's §IV-B): here the surface moved
+# 1 cm along its normal and a circle the demonstrations did not show. `WipingArm.task_fn`
+# gives the task for `torch_constraints.control` (a tool-twist error whose target is 0);
+# form (a), `selection_policy`, runs $b'$ in the learnt selection's coordinates,
+# $u = \tilde A^+ b' + \tilde N \pi'$, and with the true $W$ it is the true controller.
+
+# %%
+moved = train.planes[0].moved(0.01, (0.02, -0.01), 0.07)
+home = arm.home(moved)
+task, pi_new = arm.task_fn(moved), arm.null_policy_fn(moved, home)
+zero = torch.zeros(6, dtype=torch.float64)
+paths = {}
+for label, sel in (
+    ("true W", moved.weights()),
+    ("Algorithm 1, defaults", models["Algorithm 1"]),
+    ("Algorithm 1 on the true u_ns", given),
+):
+    q = control.rollout(home, control.selection_policy(sel, task, zero, 2.0, pi_new), 40, 0.05)[0]
+    paths[label] = arm.tool(q)[0]
+for label, p in paths.items():
+    off = float(((p - moved.point) @ moved.normal).abs().max())
+    end = float((p[-1] - paths["true W"][-1]).norm())
+    print(
+        f"{label:29s} max distance to the surface {1e3 * off:5.2f} mm, end {1e3 * end:6.1f} mm from the true"
+    )
+
+fig = plt.figure(figsize=(4.5, 3.6))
+ax = fig.add_subplot(projection="3d")
+for (label, p), style in zip(paths.items(), ("k-", "b--", "g:"), strict=True):
+    ax.plot(*p.T.numpy(), style, label=label)
+ax.legend(fontsize=7)
+ax.set_title("replay of an unseen circle")
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
 # **What this shows.** The library reads a robot description written by others and gives
 # correct Jacobians (finite differences agree to ~1e-10). On these demonstrations neither
 # algorithm finds rank 3, and both say so (`AmbiguousRankWarning`, `model.train_info.ambiguous`):
@@ -172,7 +212,9 @@ print(f"Algorithm 1 on the true u_ns: rank {given.rank}, test NPPE {float(e):.2e
 # leave a null space of two or more dimensions, where step 1's $\tilde u_{ns}$ is not determined;
 # Algorithm 2 because its held-out reading has no clear gap. The flags say what the returned rank
 # is worth; the rank itself is the most likely one, not the truth. Given the true $u_{ns}$,
-# Algorithm 1 recovers the constraint exactly: what these data lack is task motion that varies
-# enough between demonstrations for step 1 to separate it from the null-space motion
-# (demonstrations that start off the surface, or a wider range of gains and stand-offs). The
-# design notes, "Algorithm 1 by subsets", give the measurements.
+# Algorithm 1 recovers the constraint exactly, and its replay of the unseen circle is the true
+# one; the default model's extra rows stop part of the wiping motion. What these data lack is a
+# regression that predicts the null-space motion of a held-out demonstration: twelve
+# demonstrations in a 7-D joint space are too few. Wider starts (more task motion) make that
+# regression worse, not better; the design notes, "Algorithm 1 by subsets", give the
+# measurements.
