@@ -114,7 +114,7 @@ def replay(arm: WipingArm, plane: Plane, home: Tensor, form: str, model) -> Tens
     return arm.tool(q)[0]
 
 
-def learnt_normal(arm: WipingArm, model, X: Tensor) -> float:
+def learnt_normal(arm: WipingArm, model, X: Tensor) -> Tensor:
     """The surface normal ``(3,)`` that a single-problem ``model`` learnt at states ``X`` (``nan``
     at rank 0): per state its rows' :func:`surface_normal` (Algorithm 2: ``A~ J^+``), then the
     principal direction of those."""

@@ -91,6 +91,12 @@ def surface_normal(Lam: Tensor) -> Tensor:
     return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-300)
 
 
+def _surface_errors(p: Tensor, z: Tensor, point: Tensor, n: Tensor, standoff) -> tuple[Tensor, Tensor]:
+    """The tool's height above its stand-off ``(T,)`` and its axis error ``z x (-n)`` ``(T, 3)``
+    (tool positions ``p`` and axes ``z``, surface points and normals ``n``)."""
+    return ((p - point) * n).sum(-1) - standoff, torch.linalg.cross(z, -n)
+
+
 @dataclass
 class WipingData(NpzMixin):
     """``M`` observations, trajectory-major (``n_demos`` demonstrations of ``n_steps``):
@@ -169,8 +175,7 @@ class WipingArm:
         c = torch.stack([planes[i].point for i in idx.tolist()])
         e1 = torch.stack([planes[i].e1 for i in idx.tolist()])
         e2 = torch.stack([planes[i].e2 for i in idx.tolist()])
-        dist = ((p - c) * n).sum(-1) - standoff
-        w_err = torch.linalg.cross(z, -n)
+        dist, w_err = _surface_errors(p, z, c, n, standoff)
         return gain[:, None] * torch.stack([-dist, (e1 * w_err).sum(-1), (e2 * w_err).sum(-1)], -1)
 
     def null_policy(self, q: Tensor, planes: list[Plane], idx: Tensor, home: Tensor) -> Tensor:
@@ -198,9 +203,9 @@ class WipingArm:
 
         def fn(q: Tensor) -> tuple[Tensor, Tensor]:
             p, z, J = self.tool(q)
-            dist = (p - plane.point) @ plane.normal - standoff
-            w_err = torch.linalg.cross(z, -plane.normal.expand_as(z))
-            return torch.cat([dist[:, None] * plane.normal, -w_err], -1), J
+            n = plane.normal.expand_as(p)
+            dist, w_err = _surface_errors(p, z, plane.point, n, standoff)
+            return torch.cat([dist[:, None] * n, -w_err], -1), J
 
         return fn
 
