@@ -323,7 +323,8 @@ class Trainer:
         ordered = ordered_like_trajectories(X, U) if self.groups is None and U_ns is None else None
         if n == 1:
             recorder = Recorder(X.shape[0], self.progress, live=live)
-            return _warn_ambiguous(fit(stages, X, U, Phi, features, U_ns, M_ns, recorder), ordered)
+            out = fit(stages, X, U, Phi, features, U_ns, M_ns, recorder)
+            return _warn_ambiguous(_flag_ordered(out, ordered), ordered)
         pick = lambda t, idx: None if t is None else t[idx]  # noqa: E731
 
         def part(i: int, idx: Tensor) -> Fit:  # only the first part shows progress bars
@@ -338,7 +339,7 @@ class Trainer:
                 Recorder(len(idx), self.progress and i == 0, live=None if live is None else live.part(idx)),
             )
 
-        return _warn_ambiguous(run_split(part, X.shape[0], n, X.device), ordered)
+        return _warn_ambiguous(_flag_ordered(run_split(part, X.shape[0], n, X.device), ordered), ordered)
 
     def _max_rank(self, R: int, Q: int) -> int:
         S_max = self.max_rank if self.max_rank is not None else min(R, Q)
@@ -768,15 +769,21 @@ def _shown(mask: Tensor) -> tuple[int, str]:
     return len(idx), ", ".join(map(str, idx[:10])) + (", ..." if len(idx) > 10 else "")
 
 
-def _warn_ambiguous(fit: Fit, ordered: Tensor | None = None) -> Fit:
-    """One warning naming the problems whose rank the data do not clearly decide, and one for
-    the problems whose points are in trajectory order without ``groups`` (``ordered (B,)``,
-    :func:`~torch_constraints.learn.splits.ordered_like_trajectories`): their held-out readings
-    do not test the method's assumption, so their rank is ambiguous too."""
-    amb = fit.info.ambiguous
+def _flag_ordered(fit: Fit, ordered: Tensor | None) -> Fit:
+    """``fit`` with its rank ambiguous where the points are in trajectory order without
+    ``groups`` (``ordered (B,)``, :func:`~torch_constraints.learn.splits.ordered_like_trajectories`):
+    their held-out readings do not test the method's assumption."""
     if ordered is not None and bool(ordered.any()):
-        if amb is None:
-            amb = torch.zeros_like(ordered)
+        amb = fit.info.ambiguous
+        fit.info.ambiguous = ordered if amb is None else amb | ordered.to(amb.device)
+    return fit
+
+
+def _warn_ambiguous(fit: Fit, ordered: Tensor | None = None) -> Fit:
+    """One warning naming the problems whose rank the data do not clearly decide; the
+    problems ``ordered`` (:func:`_flag_ordered`) get their own, which asks for ``groups``."""
+    amb = fit.info.ambiguous
+    if amb is not None and ordered is not None and bool(ordered.any()):
         ordered = ordered.to(amb.device)
         n, shown = _shown(ordered)
         warnings.warn(
@@ -790,7 +797,6 @@ def _warn_ambiguous(fit: Fit, ordered: Tensor | None = None) -> Fit:
             AmbiguousRankWarning,
             stacklevel=4,
         )
-        fit.info.ambiguous = amb = amb | ordered
         amb = amb & ~ordered
     if amb is not None and bool(amb.any()):
         n, shown = _shown(amb)
