@@ -24,7 +24,7 @@ from .learn.heldout import HeldOutFit, HeldOutRows
 from .learn.parallel import Fit, join_fits, n_workers, run_split
 from .learn.rank import Eq10Rule, RankGrowth
 from .learn.record import LiveSink, Recorder, TrainInfo
-from .learn.refine import JointRefit, hat_basis, lstsq_weights
+from .learn.refine import JointRefit
 from .learn.residuals import NullSpaceResidual
 from .learn.rows import RowData, RowFitter, RowModel
 from .learn.selection import RowSelection, merge
@@ -734,7 +734,7 @@ def _held_out_eq10(cf: ConstantFit, X: Tensor, Un: Tensor, tr: Tensor, va: Tenso
     """Eq. (10) ``(B,)`` on the points ``va`` of the closed form ``cf`` with ``u_ns``'s weights
     fitted on the points ``tr`` (index tensors)."""
     Np = cf.projection()
-    W = lstsq_weights(hat_basis(cf.basis(X[:, tr])), Un[:, tr] @ Np)
+    W = cf.weights(X[:, tr], Un[:, tr] @ Np)
     Uc = cf.basis(X[:, va]) @ W
     return eq10(Uc, Un[:, va] - Uc, Np[:, None])
 

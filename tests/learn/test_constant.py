@@ -213,7 +213,13 @@ def test_disputed_reading_is_the_spectrum_s_clearly_larger_gap_elsewhere():
         B, Q = rho.shape
         return bool(
             ConstantFit(
-                torch.tensor([rank]), torch.eye(Q)[None], None, None, rho, torch.tensor([False])
+                torch.tensor([rank]),
+                torch.eye(Q)[None],
+                None,
+                None,
+                rho,
+                torch.tensor([False]),
+                torch.zeros(1),
             ).disputed(S_max)[0]
         )
 

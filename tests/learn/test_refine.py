@@ -13,27 +13,56 @@ from torch_constraints.systems import toy
 DT = torch.float64
 
 
-def _refit_residuals(beta, U, leave):
+def _refit_residuals(beta, U, leave, ridge=0.0):
     """Brute force: residual at the points of each mask in ``leave`` of the least-squares fit
-    on the other points."""
+    (ridge: ``ridge * tr(beta^T beta) / M`` of all points) on the other points."""
     R = torch.empty_like(U)
+    M = beta.shape[-1]
     for out in leave:
         for b in range(U.shape[0]):
-            W = torch.linalg.lstsq(beta[b, ~out], U[b, ~out]).solution
+            lam = ridge * float(beta[b].square().sum()) / M
+            Bk, Uk = beta[b, ~out], U[b, ~out]
+            W = torch.linalg.solve(Bk.T @ Bk + lam * torch.eye(M, dtype=DT), Bk.T @ Uk)
             R[b, out] = U[b, out] - beta[b, out] @ W
     return R
 
 
+@pytest.mark.parametrize("ridge", [0.0, 1e-3])
+@pytest.mark.parametrize("M", [4, 2])
 @pytest.mark.parametrize("grouped", [False, True])
-def test_leave_out_residuals_equal_refits(grouped):
+def test_leave_out_residuals_equal_refits(grouped, M, ridge):
+    """Leave-one-out and leave-one-group-out residuals equal refits without the points, for
+    least squares and ridge regression, by the group's ``n x n`` block (groups of at most
+    ``M`` points) and by the ``M x M`` form (``M = 2``: groups larger than the basis)."""
     g = torch.Generator().manual_seed(3)
-    beta = torch.rand(2, 14, 4, generator=g, dtype=DT)
+    beta = torch.rand(2, 14, M, generator=g, dtype=DT)
     U = torch.randn(2, 14, 3, generator=g, dtype=DT)
     groups = torch.tensor([0, 0, 1, 1, 1, 2, 3, 3, 4, 5, 5, 5, 6, 6]) if grouped else None
     labels = groups if grouped else torch.arange(14)
     leave = [labels == v for v in labels.unique()]
-    got = loo_residuals(beta, U, groups)
-    assert torch.allclose(got, _refit_residuals(beta, U, leave), atol=1e-10)
+    got = loo_residuals(beta, U, groups, ridge)
+    assert torch.allclose(got, _refit_residuals(beta, U, leave, ridge), atol=1e-10)
+    if ridge:  # the ridge changes the residuals (a test that could not fail otherwise)
+        assert not torch.allclose(got, loo_residuals(beta, U, groups), atol=1e-6)
+
+
+def test_ridge_weights_are_the_ridge_solution_per_problem():
+    """``ridge_weights``: least squares where a problem's ridge is 0, the ridge solution
+    elsewhere, each problem as if alone (to rounding: LAPACK's QR of a matrix depends on its
+    alignment in the batch)."""
+    from torch_constraints.learn.refine import ridge_weights
+
+    g = torch.Generator().manual_seed(4)
+    beta = torch.rand(3, 20, 5, generator=g, dtype=DT)
+    Y = torch.randn(3, 20, 2, generator=g, dtype=DT)
+    ridge = torch.tensor([0.0, 1e-2, 1e-2], dtype=DT)
+    W = ridge_weights(beta, Y, ridge)
+    for b in range(3):
+        lam = float(ridge[b]) * float(beta[b].square().sum()) / 5
+        want = torch.linalg.solve(beta[b].T @ beta[b] + lam * torch.eye(5, dtype=DT), beta[b].T @ Y[b])
+        assert torch.allclose(W[b], want, atol=1e-10)
+        alone = ridge_weights(beta[b : b + 1], Y[b : b + 1], ridge[b : b + 1])[0]
+        assert torch.allclose(alone, W[b], rtol=1e-12, atol=1e-13)
 
 
 @pytest.fixture(scope="module")

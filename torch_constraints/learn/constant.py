@@ -28,7 +28,7 @@ from .._cancel import checkpoint
 from .._progress import bar
 from ..basis import RBFBasis
 from .predict import GRID_SIZES, KMEANS_SIZES, candidate_groups, loo_residuals, pick_bases
-from .refine import REFINE_WIDTHS, hat_basis, lstsq_weights
+from .refine import REFINE_WIDTHS, ridge_weights
 
 __all__ = ["ConstantFit", "ConstantRows", "predictability_spectrum", "null_dimension", "EXPLAINED_MAX"]
 
@@ -36,6 +36,10 @@ __all__ = ["ConstantFit", "ConstantRows", "predictability_spectrum", "null_dimen
 #: direction has at least ``TASK_MIN`` of its motion unpredictable, a null direction at most
 #: ``NULL_MAX``; ``RHO_FLOOR``: shares below it are equally predictable (1 % r.m.s.)
 TASK_MIN, NULL_MAX, RHO_FLOOR = 0.05, 0.5, 1e-3
+#: relative ridges (:func:`~torch_constraints.learn.predict.ridge_design`) of the candidate
+#: regressions held out by group: each candidate basis is read with each (without groups,
+#: least squares only)
+RIDGES = (0.0,)
 #: a constant constraint explains the data when its null directions are predictable to this
 #: (:meth:`ConstantFit.explains`; design notes, "Null spaces of any dimension")
 EXPLAINED_MAX = 5e-4
@@ -112,6 +116,7 @@ class ConstantFit:
         basis, W: the ``u_ns`` model ``W^T beta`` (normalised units), ``W (B, M, Q)``.
         rho: ``(B, Q)`` the predictability spectrum at the chosen basis (ascending).
         ambiguous: ``(B,)`` the spectrum's split is not clear (:func:`null_dimension`).
+        ridge: ``(B,)`` the relative ridge of the ``u_ns`` regression (0: least squares).
     """
 
     rank: Tensor
@@ -120,6 +125,12 @@ class ConstantFit:
     W: Tensor
     rho: Tensor
     ambiguous: Tensor
+    ridge: Tensor
+
+    def weights(self, X: Tensor, Y: Tensor) -> Tensor:
+        """The ``u_ns`` weights ``(B, M, Q)`` of the regression of ``Y`` on the basis at ``X``
+        (with the model's ridge)."""
+        return ridge_weights(self.basis(X), Y, self.ridge)
 
     def explains(self) -> Tensor:
         """``(B,)``: the constant constraint explains the data. Either the state predicts
@@ -168,6 +179,7 @@ class ConstantFit:
             self.W[idx],
             self.rho[idx],
             self.ambiguous[idx],
+            self.ridge[idx],
         )
 
     def null_rho(self) -> Tensor:
@@ -198,6 +210,7 @@ class ConstantRows:
 
     centres: str = "auto"
     seed: int = 0
+    ridges: tuple[float, ...] = RIDGES
 
     def fit(
         self,
@@ -221,13 +234,12 @@ class ConstantRows:
                 min_rank,
                 progress=progress,
             )
-            W = lstsq_weights(hat_basis(fit.basis(X)), Un @ fit.projection())
-            return replace(fit, W=W)
+            return replace(fit, W=fit.weights(X, Un @ fit.projection()))
         B, N, Q = Un.shape
         P = X.shape[-1]
         sizes = tuple(m for m in (GRID_SIZES if P <= 2 else KMEANS_SIZES) if m <= max(1, N // 3))
         sizes = sizes or (max(1, min(N // 3, 16)),)
-        cands, Cs, ks, gaps, ambs = [], [], [], [], []
+        cands, lams, Cs, ks, gaps, ambs = [], [], [], [], [], []
         G = Un.transpose(1, 2) @ Un
         # the widths of a placement as one batch of W * B problems: the same values as one
         # width at a time, in a tenth of the calls
@@ -235,16 +247,18 @@ class ConstantRows:
         for group, betas in (
             bar(groups_iter, desc="closed form (candidate bases)") if progress else groups_iter
         ):
-            checkpoint()  # a split batch's worker stops here when interrupted
             W = len(group)
-            R = loo_residuals(betas.flatten(0, 1), Un.repeat(W, 1, 1), groups)
-            C = R.transpose(1, 2) @ R
-            k_c, gap_c, amb_c = null_dimension(_pencil(C, G.repeat(W, 1, 1))[0])
-            cands.extend(group)
-            Cs.extend(C.unflatten(0, (W, B)).unbind(0))
-            ks.extend(k_c.view(W, B).unbind(0))
-            gaps.extend(gap_c.view(W, B).unbind(0))
-            ambs.extend(amb_c.view(W, B).unbind(0))
+            for lam in self.ridges if groups is not None else (0.0,):
+                checkpoint()  # a split batch's worker stops here when interrupted
+                R = loo_residuals(betas.flatten(0, 1), Un.repeat(W, 1, 1), groups, lam)
+                C = R.transpose(1, 2) @ R
+                k_c, gap_c, amb_c = null_dimension(_pencil(C, G.repeat(W, 1, 1))[0])
+                cands.extend(group)
+                lams.extend([lam] * W)
+                Cs.extend(C.unflatten(0, (W, B)).unbind(0))
+                ks.extend(k_c.view(W, B).unbind(0))
+                gaps.extend(gap_c.view(W, B).unbind(0))
+                ambs.extend(amb_c.view(W, B).unbind(0))
         # the null space: the most directions that some regression clearly predicts (held out,
         # a task direction is hardly predictable, so a poor regression can only lose null
         # directions; an ambiguous reading counts only where no reading is clear, since a
@@ -272,8 +286,9 @@ class ConstantRows:
         null = torch.arange(Q, device=Un.device)[None] >= (Q - k)[:, None]
         Vn = rows * null[..., None].to(Un.dtype)
         Nproj = Vn.transpose(1, 2) @ Vn
-        W = lstsq_weights(hat_basis(beta), Un @ Nproj)
-        return ConstantFit(Q - k, rows, basis, W, rho, ambiguous)
+        ridge = torch.tensor(lams, dtype=Un.dtype, device=Un.device)[pick]
+        W = ridge_weights(beta, Un @ Nproj, ridge)
+        return ConstantFit(Q - k, rows, basis, W, rho, ambiguous, ridge)
 
 
 def _rows(V: Tensor, k: Tensor) -> Tensor:

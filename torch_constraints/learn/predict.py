@@ -20,7 +20,15 @@ from torch import Tensor
 from .._cancel import checkpoint
 from ..basis import RBFBasis, length_unit, normalised_gaussians
 
-__all__ = ["loo_residuals", "candidate_bases", "candidate_groups", "pick_bases", "GRID_SIZES", "KMEANS_SIZES"]
+__all__ = [
+    "loo_residuals",
+    "ridge_design",
+    "candidate_bases",
+    "candidate_groups",
+    "pick_bases",
+    "GRID_SIZES",
+    "KMEANS_SIZES",
+]
 
 #: candidate basis sizes: grids for P <= 2 (cells and edge-to-edge), k-means otherwise; sizes
 #: above a third of the points are skipped
@@ -29,34 +37,80 @@ KMEANS_SIZES = (20, 50, 100, 200)
 #: :func:`candidate_groups`: the features of one group of widths stay below this (cache-sized:
 #: Table I's 150-problem call was slower with all 14 widths of a placement at once)
 GROUP_BYTES = 2 * 2**20
+#: :func:`group_residuals`: the groups' blocks solved together stay below this
+GROUP_SOLVE_BYTES = 32 * 2**20
 
 
-def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None) -> Tensor:
+def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None, ridge: float = 0.0) -> Tensor:
     """Leave-one-out residuals ``(B, N, Q)`` of the least-squares fit of ``U`` on ``beta``:
     ``r_n / (1 - h_nn)`` (``h`` the hat matrix's diagonal, never formed as ``N x N``); with
     ``groups`` leave-one-group-out, ``r_g + Ub_g (I - Ub_g^T Ub_g)^-1 Ub_g^T r_g``.
 
-    ``Ub``: the ``Q`` of ``beta = Q R``, untruncated — these residuals rank candidate bases."""
-    Ub = torch.linalg.qr(beta)[0]
+    ``Ub``: the ``Q`` of ``beta = Q R``, untruncated — these residuals rank candidate bases.
+    ``ridge > 0``: of the ridge regression instead (:func:`ridge_design`; ``Ub`` the first
+    ``N`` rows of the augmented design's ``Q``, so that ``H = Ub Ub^T`` is the ridge hat
+    matrix and the same held-out formulas hold)."""
+    N = beta.shape[1]
+    Ub = torch.linalg.qr(beta)[0] if ridge == 0 else torch.linalg.qr(ridge_design(beta, ridge))[0][:, :N]
     R = U - Ub @ (Ub.transpose(1, 2) @ U)
     if groups is None:
         h = Ub.square().sum(-1)
         return R / (1 - h).clamp_min(1e-12)[..., None]
-    eye = torch.eye(Ub.shape[-1], dtype=U.dtype, device=U.device)
+    return group_residuals(Ub, R, groups)
+
+
+def group_residuals(Ub: Tensor, R: Tensor, groups: Tensor) -> Tensor:
+    """Leave-one-group-out residuals ``(I - H_gg)^+ r_g`` from the fit's residuals ``R (B, N,
+    Q)`` and ``Ub (B, N, M)`` (``H = Ub Ub^T``). Each group's ``n x n`` block of ``H``, all
+    groups of a chunk in one batched solve (groups padded to one length by zero rows, which
+    leave the other rows' solution unchanged); where a group has more points than the basis
+    has functions, the ``M x M`` form ``r_g + Ub_g (I - Ub_g^T Ub_g)^+ Ub_g^T r_g`` instead.
+    ``lstsq``, not ``solve``: ``I - H_gg`` is singular when one group holds all the data."""
+    B, N, M = Ub.shape
+    Q = R.shape[-1]
     # gelsd (SVD): the CPU default gelsy gave different bits from call to call; CUDA has gels only
-    driver = "gelsd" if U.device.type == "cpu" else None
-    out = R.clone()
+    driver = "gelsd" if R.device.type == "cpu" else None
     order = torch.argsort(groups, stable=True)
     counts = torch.unique_consecutive(groups[order], return_counts=True)[1]
-    for idx in order.to(U.device).split(counts.tolist()):  # one group at a time: O(B M^2)
+    order = order.to(R.device)
+    n = int(counts.max())
+    out = R.clone()
+    if n > M:
+        eye = torch.eye(M, dtype=R.dtype, device=R.device)
+        for idx in order.split(counts.tolist()):  # one group at a time: O(B M^2)
+            checkpoint()
+            Ug, Rg = Ub[:, idx], R[:, idx]
+            corr = torch.linalg.lstsq(eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg, driver=driver)
+            out[:, idx] = Rg + Ug @ corr.solution
+        return out
+    G = len(counts)
+    idx = torch.full((G, n), N, dtype=torch.long, device=R.device)  # index N: a zero row
+    pos = torch.arange(n, device=R.device)[None] < counts.to(R.device)[:, None]
+    idx[pos] = order
+    Ubp = torch.cat([Ub, Ub.new_zeros(B, 1, M)], 1)
+    Rp = torch.cat([R, R.new_zeros(B, 1, Q)], 1)
+    eye = torch.eye(n, dtype=R.dtype, device=R.device)
+    per = max(1, GROUP_SOLVE_BYTES // max(1, B * n * max(n, M) * R.element_size()))
+    for s in range(0, G, per):
         checkpoint()
-        Ug, Rg = Ub[:, idx], R[:, idx]
-        # lstsq, not solve: I - Ub_g^T Ub_g is singular when one group holds all the data
-        corr = torch.linalg.lstsq(
-            eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg, driver=driver
-        ).solution
-        out[:, idx] = Rg + Ug @ corr
+        ii, pp = idx[s : s + per], pos[s : s + per]
+        Ug = Ubp[:, ii]  # (B, g, n, M)
+        sol = torch.linalg.lstsq(eye - Ug @ Ug.transpose(-1, -2), Rp[:, ii], driver=driver).solution
+        out[:, ii[pp]] = sol[:, pp]
     return out
+
+
+def ridge_design(beta: Tensor, ridge: float | Tensor) -> Tensor:
+    """``[beta; sqrt(lam) I]`` ``(B, N + M, M)``: least squares on it is ridge regression on
+    ``beta`` with ``lam = ridge * tr(beta^T beta) / M`` per problem (relative to the mean
+    squared column norm, so ``ridge`` is scale-free); ``ridge``: a number or ``(B,)``."""
+    B, N, M = beta.shape
+    # over the points first: a sum over both axes at once vectorises by the problem's memory
+    # offset, so a problem's bits would depend on its batch
+    tr = beta.square().sum(1).sum(-1)
+    lam = torch.as_tensor(ridge, dtype=beta.dtype, device=beta.device) * tr / M
+    eye = torch.eye(M, dtype=beta.dtype, device=beta.device)
+    return torch.cat([beta, lam.sqrt()[:, None, None] * eye], 1)
 
 
 def candidate_bases(

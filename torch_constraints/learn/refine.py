@@ -13,7 +13,7 @@ from torch import Tensor
 from ..basis import RBFBasis
 from ..models import ConstraintModel, NullSpaceComponent
 from ..spherical import unit_to_angles
-from .predict import candidate_bases, loo_residuals, pick_bases
+from .predict import candidate_bases, loo_residuals, pick_bases, ridge_design
 
 __all__ = ["JointRefit", "REFINE_WIDTHS"]
 
@@ -29,6 +29,25 @@ def lstsq_weights(hat: tuple[Tensor, Tensor, Tensor], Y: Tensor) -> Tensor:
     :func:`hat_basis` is ``hat``: ``W = V S^-1 Ub^T Y``."""
     Ub, S, Vh = hat
     return Vh.transpose(1, 2) @ ((Ub.transpose(1, 2) @ Y) / S[..., None])
+
+
+def ridge_weights(beta: Tensor, Y: Tensor, ridge: Tensor) -> Tensor:
+    """Weights ``W (B, M, Q)`` of ``Y (B, N, Q)`` on ``beta``: least squares
+    (:func:`lstsq_weights`) where ``ridge (B,)`` is 0, else the ridge regression of
+    :func:`~torch_constraints.learn.predict.ridge_design`. Problems of one ridge are solved
+    together, so a problem's weights do not depend on its batch."""
+    if not bool((ridge != 0).any()):
+        return lstsq_weights(hat_basis(beta), Y)
+    W = beta.new_empty(beta.shape[0], beta.shape[-1], Y.shape[-1])
+    M = beta.shape[-1]
+    for lam in ridge.unique().tolist():
+        m = ridge == lam
+        if lam == 0:
+            W[m] = lstsq_weights(hat_basis(beta[m]), Y[m])
+        else:
+            Yp = torch.cat([Y[m], Y.new_zeros(int(m.sum()), M, Y.shape[-1])], 1)
+            W[m] = lstsq_weights(hat_basis(ridge_design(beta[m], lam)), Yp)
+    return W
 
 
 def hat_basis(beta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
