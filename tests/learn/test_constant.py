@@ -11,8 +11,9 @@ import pytest
 import torch
 
 import torch_constraints as tc
-from torch_constraints.learn.constant import NULL_MAX, RHO_FLOOR, TASK_MIN, null_dimension
+from torch_constraints.learn.constant import NULL_MAX, RHO_FLOOR, TASK_MIN, ConstantRows, null_dimension
 from torch_constraints.learn.rows import RowModel
+from torch_constraints.learn.step1 import normalise
 from torch_constraints.metrics import nppe
 from torch_constraints.systems import synthetic, toy
 
@@ -181,25 +182,40 @@ def test_actions_in_fewer_directions_than_q(dtype):
     assert m.rank in (0, 1, 2) and bool(torch.isfinite(m.projection(X)).all())
 
 
-@pytest.mark.parametrize("system, paper_rank, rank", [(1, 3, 2), (7, 2, 1)])
-def test_clear_reading_replaces_constant_rows_of_a_higher_rank(system, paper_rank, rank):
+@pytest.mark.parametrize("system, paper_rank, flagged", [(1, 3, True), (7, 2, False)])
+def test_clear_reading_replaces_constant_rows_of_a_higher_rank(system, paper_rank, flagged):
     """A rank-1 constraint in 3-D, nonlinear π, 60 short roll-outs (general.md's trials 1 and 7):
-    the null motion of even the true constraint is not predictable from the other roll-outs, so
-    the closed form explains nothing, and the paper's fit keeps constant rows of more task
-    dimensions than the closed form clearly reads. The reading replaces them (trial 7: the true
-    rank), flagged: the data do not decide it."""
+    the paper's fit keeps constant rows of more task dimensions than the closed form clearly
+    reads, and the reading replaces them with the true rank (trial 1's model spectrum has no
+    clear gap: flagged)."""
     kw = dict(policy="nonlinear", per="trajectory", system_seed=system)
     tr = synthetic.constant_constraint(3, 1, 600, seed=system, **kw)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", tc.AmbiguousRankWarning)
         paper = tc.learn_constraints(tr.X, tr.U, groups=tr.traj, method="paper")
-    assert paper.rank == paper_rank and bool((paper.train_info.row_kind == 0).all())
-    with pytest.warns(tc.AmbiguousRankWarning, match="do not clearly decide the rank"):
         m = tc.learn_constraints(tr.X, tr.U, groups=tr.traj)
+    assert paper.rank == paper_rank and bool((paper.train_info.row_kind == 0).all())
     info = m.train_info
-    assert m.rank == rank
-    assert bool(info.ambiguous[0]) and bool(info.closed_form[0]) and not bool(info.heldout[0])
+    assert m.rank == 1
+    assert bool(info.ambiguous[0]) == flagged and bool(info.closed_form[0]) and not bool(info.heldout[0])
     assert bool((info.row_kind == 0).all())
+
+
+def test_ridge_candidates_read_the_null_motion_of_unseen_roll_outs():
+    """general.md's trial 1 (3-D, rank 1, nonlinear π, 60 roll-outs of 10 steps): no least-squares
+    candidate predicts the second null direction of a held-out roll-out (it extrapolates where
+    no other roll-out passes), so the reading is rank 2; the ridge candidates predict it and
+    read the true rank 1."""
+    tr = synthetic.constant_constraint(3, 1, 600, policy="nonlinear", per="trajectory", system_seed=1, seed=1)
+    Un = normalise(tr.U[None])[0]
+    plain = ConstantRows(ridges=(0.0,)).fit(tr.X[None], Un, tr.traj, 3)
+    ridged = ConstantRows().fit(tr.X[None], Un, tr.traj, 3)
+    assert int(plain.rank[0]) == 2 and float(plain.ridge[0]) == 0.0
+    assert int(ridged.rank[0]) == 1 and float(ridged.ridge[0]) > 0
+    assert float(ridged.null_rho()[0]) < 0.5 < float(plain.rho[0, 1])
+    # the learnt task row is near the true one (NPPE is eq. 14's view of the same)
+    a = torch.linalg.eigh(tr.N[0] if tr.N.ndim == 3 else tr.N)[1][:, 0]
+    assert abs(float(ridged.rows[0, 0] @ a)) > 0.9
 
 
 def test_disputed_reading_is_the_spectrum_s_clearly_larger_gap_elsewhere():

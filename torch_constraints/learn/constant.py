@@ -37,9 +37,10 @@ __all__ = ["ConstantFit", "ConstantRows", "predictability_spectrum", "null_dimen
 #: ``NULL_MAX``; ``RHO_FLOOR``: shares below it are equally predictable (1 % r.m.s.)
 TASK_MIN, NULL_MAX, RHO_FLOOR = 0.05, 0.5, 1e-3
 #: relative ridges (:func:`~torch_constraints.learn.predict.ridge_design`) of the candidate
-#: regressions held out by group: each candidate basis is read with each (without groups,
-#: least squares only)
-RIDGES = (0.0,)
+#: regressions held out by group: each candidate basis is read with each. A held-out roll-out
+#: can lie where no other passes, and there an unregularised fit extrapolates wildly; without
+#: groups least squares only (design notes, "Ridge candidates for held-out roll-outs")
+RIDGES = (0.0, 1e-8)
 #: a constant constraint explains the data when its null directions are predictable to this
 #: (:meth:`ConstantFit.explains`; design notes, "Null spaces of any dimension")
 EXPLAINED_MAX = 5e-4
@@ -202,10 +203,11 @@ class ConstantRows:
 
     Candidate bases: the sizes of :data:`~torch_constraints.learn.predict.GRID_SIZES` (grid and
     cell placements, ``P <= 2``) or :data:`~torch_constraints.learn.predict.KMEANS_SIZES` up to a
-    third of the points, times :data:`~torch_constraints.learn.refine.REFINE_WIDTHS`. The null
-    space has the largest dimension read off some candidate's predictability spectrum
-    (:func:`null_dimension`); the candidate with the lowest held-out eq. (10) at that rank
-    makes the model.
+    third of the points, times :data:`~torch_constraints.learn.refine.REFINE_WIDTHS`; with
+    ``groups`` each also as the ridge regressions of ``ridges``. The null space has the largest
+    dimension read off some candidate's predictability spectrum (:func:`null_dimension`); of
+    the candidates that read it clearly (all, if none does), the one with the lowest held-out
+    eq. (10) at that rank makes the model.
     """
 
     centres: str = "auto"
@@ -272,8 +274,12 @@ class ConstantRows:
         ambiguous = amb_all.gather(0, gap.argmax(0)[None])[0]
         k = k.clamp(min=Q - S_max, max=Q - min_rank)
         # the model's basis at that rank: the lowest held-out eq. (10), the k smallest eigenvalues
+        # among the candidates whose own reading is that rank, clearly (if any): one that reads
+        # fewer null directions has no better rows for them
         low = torch.arange(Q, device=Un.device)[None] < k[:, None]  # (B, Q)
         scores = torch.nan_to_num((torch.linalg.eigvalsh(torch.stack(Cs)) * low).sum(-1), nan=math.inf)
+        agree = (k_all == k) & ~amb_all  # (K, B)
+        scores = torch.where(agree | ~agree.any(0), scores, math.inf)
         pick = scores.argmin(0)
         basis = pick_bases(cands, pick)
         beta = basis(X)
