@@ -48,6 +48,14 @@ def test_constant_constraint_of_any_null_dimension(Q, S, policy, per):
     assert bool((rho[: Q - S] <= NULL_MAX).all()) and bool((rho[Q - S :] >= TASK_MIN).all())
 
 
+def test_nonlinear_policy_per_trajectory():
+    """general.md's hardest constant case at its size (3-D, rank 1, nonlinear π, 60 roll-outs of
+    10 steps, trial 0): the rank, the null space (NPPE within the issue's 1e-3) and no flag."""
+    m, e = _fit(3, 1, "nonlinear", "trajectory", seed=0, n=600)
+    assert m.rank == 1 and e <= 1e-3
+    assert bool(m.train_info.closed_form[0])
+
+
 def test_null_dimension_reads_the_largest_admissible_gap():
     """Hand-made spectra: the split goes into the largest ratio between admissible neighbours;
     a middle value within both bounds makes two readings of similar strength (ambiguous)."""

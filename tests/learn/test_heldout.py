@@ -76,32 +76,22 @@ def test_constant_rows_option_skips_the_reading():
     assert bool((m.train_info.row_kind == 0).all())
 
 
-def test_no_task_motion_noise_reads_as_a_task():
-    """No task motion and 3 % noise (planar arm, (x, z), 10 roll-outs): i.i.d. noise is motion
-    the state does not predict, as a task's is. Least squares alone predict one direction of
-    ``u`` (held out, the roll-outs extrapolate) and read rank 2, which explains nothing; the
-    ridge candidates predict two and read the third, mostly noise, as a task of rank 1, which
-    the held-out reading confirms at that rank, so the rank is not flagged. A known limit
-    (design notes, "Ridge candidates for held-out roll-outs"): without task motion the data
-    cannot tell noise from a task of random targets (the true rank, 2, is not identifiable;
-    the paper's fit keeps one row too)."""
-    from torch_constraints.learn.constant import ConstantRows
-    from torch_constraints.learn.step1 import normalise
-
+def test_no_task_motion_warns_and_keeps_the_paper_fit():
+    """No task motion and 3 % noise: no rank drops the held-out share clearly, so the data do
+    not decide the rank; one warning, and the fit is the paper's to the bit."""
     arm = PlanarArm()
     g = torch.Generator().manual_seed(0)
     tr = arm.generate("xz", 10, 20, seed=0)
     U = tr.u_ns + 0.03 * tr.u_ns.std() * torch.randn(tr.U.shape, generator=g, dtype=DT)
     kw = dict(groups=tr.traj, ns_basis=9, constraint_basis=4, max_iter=20)
-    joint = tc.learn_constraints(tr.X, U, **kw)
+    with pytest.warns(tc.AmbiguousRankWarning, match="do not clearly decide the rank"):
+        joint = tc.learn_constraints(tr.X, U, **kw)
     paper = tc.learn_constraints(tr.X, U, method="paper", **kw)
-    assert joint.rank == paper.rank == 1
     info = joint.train_info
-    assert bool(info.closed_form[0]) and not bool(info.ambiguous[0])
-    Un = normalise(U[None])[0]
-    plain = ConstantRows(ridges=(0.0,)).fit(tr.X[None], Un, tr.traj, 3)
-    assert int(plain.rank[0]) == 2 and not bool(plain.explains()[0]) and float(plain.rho[0, 1]) > 1
-    assert 0.5 < float(info.predictability[0, 2]) < 1  # the noise: unpredictable, as a task
+    assert bool(info.ambiguous[0]) and not bool(info.heldout[0])
+    share = info.heldout_share[0]
+    assert not bool((share[1:3] <= 1e-2 * share[:2]).any())  # no clear drop below full rank
+    assert torch.equal(joint.projection(tr.X), paper.projection(tr.X))
 
 
 def test_batched_reading_is_each_problems_own():

@@ -41,6 +41,10 @@ TASK_MIN, NULL_MAX, RHO_FLOOR = 0.05, 0.5, 1e-3
 #: can lie where no other passes, and there an unregularised fit extrapolates wildly; without
 #: groups least squares only (design notes, "Ridge candidates for held-out roll-outs")
 RIDGES = (0.0, 1e-8)
+#: a ridge regression's reading counts only where its first task direction is wholly
+#: unpredictable (rho >= this): shrinkage lowers every direction's held-out residual, so a
+#: task whose motion the state partly predicts could otherwise pass for a null direction
+RIDGE_TASK_MIN = 1.0
 #: a constant constraint explains the data when its null directions are predictable to this
 #: (:meth:`ConstantFit.explains`; design notes, "Null spaces of any dimension")
 EXPLAINED_MAX = 5e-4
@@ -254,7 +258,11 @@ class ConstantRows:
                 checkpoint()  # a split batch's worker stops here when interrupted
                 R = loo_residuals(betas.flatten(0, 1), Un.repeat(W, 1, 1), groups, lam)
                 C = R.transpose(1, 2) @ R
-                k_c, gap_c, amb_c = null_dimension(_pencil(C, G.repeat(W, 1, 1))[0])
+                rho_c = _pencil(C, G.repeat(W, 1, 1))[0]
+                k_c, gap_c, amb_c = null_dimension(rho_c)
+                if lam > 0:
+                    first = rho_c.gather(1, k_c.clamp(max=Q - 1)[:, None])[:, 0]
+                    k_c = torch.where((k_c < Q) & (first >= RIDGE_TASK_MIN), k_c, -1)
                 cands.extend(group)
                 lams.extend([lam] * W)
                 Cs.extend(C.unflatten(0, (W, B)).unbind(0))
