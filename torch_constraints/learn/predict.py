@@ -44,7 +44,7 @@ GROUP_SOLVE_BYTES = 32 * 2**20
 def loo_residuals(beta: Tensor, U: Tensor, groups: Tensor | None, ridge: float = 0.0) -> Tensor:
     """Leave-one-out residuals ``(B, N, Q)`` of the least-squares fit of ``U`` on ``beta``:
     ``r_n / (1 - h_nn)`` (``h`` the hat matrix's diagonal, never formed as ``N x N``); with
-    ``groups`` leave-one-group-out, ``r_g + Ub_g (I - Ub_g^T Ub_g)^-1 Ub_g^T r_g``.
+    ``groups`` leave-one-group-out, ``(I - H_gg)^+ r_g`` (:func:`group_residuals`).
 
     ``Ub``: the ``Q`` of ``beta = Q R``, untruncated — these residuals rank candidate bases.
     ``ridge > 0``: of the ridge regression instead (:func:`ridge_design`; ``Ub`` the first
