@@ -254,11 +254,12 @@ class ConstantRows:
             bar(groups_iter, desc="closed form (candidate bases)") if progress else groups_iter
         ):
             W = len(group)
+            beta_w, U_w, G_w = betas.flatten(0, 1), Un.repeat(W, 1, 1), G.repeat(W, 1, 1)
             for lam in self.ridges if groups is not None else (0.0,):
                 checkpoint()  # a split batch's worker stops here when interrupted
-                R = loo_residuals(betas.flatten(0, 1), Un.repeat(W, 1, 1), groups, lam)
+                R = loo_residuals(beta_w, U_w, groups, lam)
                 C = R.transpose(1, 2) @ R
-                rho_c = _pencil(C, G.repeat(W, 1, 1))[0]
+                rho_c = _pencil(C, G_w)[0]
                 k_c, gap_c, amb_c = null_dimension(rho_c)
                 if lam > 0:
                     first = rho_c.gather(1, k_c.clamp(max=Q - 1)[:, None])[:, 0]

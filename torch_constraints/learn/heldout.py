@@ -33,7 +33,7 @@ from .._cancel import checkpoint
 from ..basis import RBFBasis
 from ..spherical import append_row, unit_to_angles
 from .constant import TASK_MIN
-from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases
+from .predict import GRID_SIZES, KMEANS_SIZES, candidate_bases, padded_groups
 from .refine import hat_basis, lstsq_weights
 from .subsets import read_shares
 
@@ -68,14 +68,9 @@ class HeldOutResiduals:
             self.inv = 1 / (1 - self.Ub.square().sum(-1)).clamp_min(1e-12)
             self.idx = None
             return
-        order = torch.argsort(groups.to(beta.device), stable=True)
-        counts = torch.unique_consecutive(groups.to(beta.device)[order], return_counts=True)[1]
-        n = int(counts.max())
-        G = len(counts)
         # groups padded to one length with index N (a zero row appended to r)
-        idx = torch.full((G, n), N, dtype=torch.long, device=beta.device)
-        pos = torch.arange(n, device=beta.device)[None] < counts[:, None]
-        idx[pos] = order
+        idx, pos = padded_groups(groups.to(beta.device), beta.device)
+        n = idx.shape[1]
         Ubp = torch.cat([self.Ub, self.Ub.new_zeros(1, M)])[idx]  # (G, n, M)
         # (I - H_gg)^+, the group's n x n block of the hat matrix: the same map as
         # I + Ub_g (I - Ub_g^T Ub_g)^+ Ub_g^T where invertible, and groups are small next to M

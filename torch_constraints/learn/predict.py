@@ -22,6 +22,8 @@ from ..basis import RBFBasis, length_unit, normalised_gaussians
 
 __all__ = [
     "loo_residuals",
+    "group_residuals",
+    "padded_groups",
     "ridge_design",
     "candidate_bases",
     "candidate_groups",
@@ -70,23 +72,19 @@ def group_residuals(Ub: Tensor, R: Tensor, groups: Tensor) -> Tensor:
     Q = R.shape[-1]
     # gelsd (SVD): the CPU default gelsy gave different bits from call to call; CUDA has gels only
     driver = "gelsd" if R.device.type == "cpu" else None
-    order = torch.argsort(groups, stable=True)
-    counts = torch.unique_consecutive(groups[order], return_counts=True)[1]
-    order = order.to(R.device)
-    n = int(counts.max())
+    idx, pos = padded_groups(groups, R.device)
+    n = idx.shape[1]
     out = R.clone()
     if n > M:
         eye = torch.eye(M, dtype=R.dtype, device=R.device)
-        for idx in order.split(counts.tolist()):  # one group at a time: O(B M^2)
+        for i, p in zip(idx, pos, strict=True):  # one group at a time: O(B M^2)
+            idx_g = i[p]
             checkpoint()
-            Ug, Rg = Ub[:, idx], R[:, idx]
+            Ug, Rg = Ub[:, idx_g], R[:, idx_g]
             corr = torch.linalg.lstsq(eye - Ug.transpose(1, 2) @ Ug, Ug.transpose(1, 2) @ Rg, driver=driver)
-            out[:, idx] = Rg + Ug @ corr.solution
+            out[:, idx_g] = Rg + Ug @ corr.solution
         return out
-    G = len(counts)
-    idx = torch.full((G, n), N, dtype=torch.long, device=R.device)  # index N: a zero row
-    pos = torch.arange(n, device=R.device)[None] < counts.to(R.device)[:, None]
-    idx[pos] = order
+    G = idx.shape[0]
     Ubp = torch.cat([Ub, Ub.new_zeros(B, 1, M)], 1)
     Rp = torch.cat([R, R.new_zeros(B, 1, Q)], 1)
     eye = torch.eye(n, dtype=R.dtype, device=R.device)
@@ -98,6 +96,19 @@ def group_residuals(Ub: Tensor, R: Tensor, groups: Tensor) -> Tensor:
         sol = torch.linalg.lstsq(eye - Ug @ Ug.transpose(-1, -2), Rp[:, ii], driver=driver).solution
         out[:, ii[pp]] = sol[:, pp]
     return out
+
+
+def padded_groups(groups: Tensor, device: torch.device) -> tuple[Tensor, Tensor]:
+    """The points of each group ``(G, n)`` (groups in label order, points in data order),
+    padded to the largest group's ``n`` with index ``N`` (a zero row the caller appends), and
+    which entries are points ``(G, n)``."""
+    N = groups.shape[0]
+    order = torch.argsort(groups, stable=True)
+    counts = torch.unique_consecutive(groups[order], return_counts=True)[1].to(device)
+    idx = torch.full((len(counts), int(counts.max())), N, dtype=torch.long, device=device)
+    pos = torch.arange(idx.shape[1], device=device)[None] < counts[:, None]
+    idx[pos] = order.to(device)
+    return idx, pos
 
 
 def ridge_design(beta: Tensor, ridge: float | Tensor) -> Tensor:
